@@ -2,9 +2,10 @@
 """End-to-end control latency of the graph in REAL-TIME mode (wall clock), p50 / p99.
 
 Runs ``scripts/sil.sh --realtime`` on a private ROS domain and, in this process, a probe that
-takes ``/plant/state`` and ``/actuator/command`` with their DDS message info. For every control
-tick t_k the latency is ``source_timestamp(command stamped t_k) - source_timestamp(plant state
-stamped t_k)``: from the instant the plant published the truth of t_k, through the sensor nodes
+takes ``/plant/sensor_truth`` and ``/actuator/command`` with their DDS message info. For every
+control tick t_k the latency is ``source_timestamp(command stamped t_k) - source_timestamp(sensor
+truth stamped t_k)``: from the instant the plant published the truth of t_k (the sensors' input;
+it is published just before the /plant/state of t_k), through the sensor nodes
 and the controller (estimator, LQR, shaping), to the instant the command for t_k was written.
 Both timestamps come from the same machine clock (CLOCK_REALTIME of the writers).
 
@@ -54,7 +55,7 @@ def main() -> int:
 
     from balloon_common import topics
     from balloon_common.qos import DATA_QOS
-    from balloon_msgs.msg import ActuatorCommand, PlantState, SensorSync
+    from balloon_msgs.msg import ActuatorCommand, SensorSync, SensorTruth
 
     os.environ["ROS_DOMAIN_ID"] = str(a.domain_id)
     out = Path(tempfile.mkdtemp(prefix="bench_latency_")) / "run"
@@ -68,8 +69,8 @@ def main() -> int:
     rclpy.init()
     node = rclpy.create_node("latency_probe")
     node.create_subscription(
-        PlantState,
-        topics.PLANT_STATE,
+        SensorTruth,
+        topics.SENSOR_TRUTH,
         lambda m, info: truth_ns.__setitem__(key(m.header.stamp), info["source_timestamp"]),
         DATA_QOS,
     )

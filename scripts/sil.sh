@@ -9,6 +9,8 @@
 #   --damper|--no-damper   fit the ball damper or not (default: the scenario's)
 #   --perfect-sensors      feed truth to the estimator (paper reproduction; marked everywhere)
 #   --realtime             pace with the wall clock instead of lock-step (the default)
+#   --separate-sensors     star tracker, encoder and IMU as three processes (default: one
+#                          sensors node hosting the three models; the same measurements)
 #   --rt-priority N        run plant, sensor and controller nodes SCHED_FIFO at priority N (1-99;
 #                          needs CAP_SYS_NICE): the control chain of a --realtime run then keeps
 #                          its latency on a loaded machine, as on a flight computer
@@ -22,10 +24,10 @@
 set -uo pipefail
 
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
-usage() { sed -n '2,21p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//'; }
+usage() { sed -n '2,23p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//'; }
 die() { echo "sil.sh: $*" >&2; exit 2; }
 
-SCENARIO=nominal DURATION="" SEED=1 PARAMS="" DAMPER="" PERFECT=0 REALTIME=0 OUT="" DOMAIN="" ANALYSIS=1 RTPRIO=""
+SCENARIO=nominal DURATION="" SEED=1 PARAMS="" DAMPER="" PERFECT=0 REALTIME=0 OUT="" DOMAIN="" ANALYSIS=1 RTPRIO="" SEPARATE=0
 while [ $# -gt 0 ]; do
   case "$1" in
     --scenario) [ $# -ge 2 ] || die "--scenario needs a value"; SCENARIO="$2"; shift 2 ;;
@@ -36,6 +38,7 @@ while [ $# -gt 0 ]; do
     --no-damper) DAMPER=0; shift ;;
     --perfect-sensors) PERFECT=1; shift ;;
     --realtime) REALTIME=1; shift ;;
+    --separate-sensors) SEPARATE=1; shift ;;
     --rt-priority) [ $# -ge 2 ] || die "--rt-priority needs a value"; RTPRIO="$2"; shift 2 ;;
     --out) [ $# -ge 2 ] || die "--out needs a value"; OUT="$2"; shift 2 ;;
     --domain-id) [ $# -ge 2 ] || die "--domain-id needs a value"; DOMAIN="$2"; shift 2 ;;
@@ -87,6 +90,7 @@ cfg=(balloon sil-config --scenario "$SCENARIO" --seed "$SEED" --out "$OUT/params
 [ "$DAMPER" = 0 ] && cfg+=(--no-damper)
 [ "$PERFECT" = 1 ] && cfg+=(--perfect-sensors)
 [ "$REALTIME" = 1 ] && cfg+=(--realtime)
+[ "$SEPARATE" = 1 ] && cfg+=(--separate-sensors)
 "${cfg[@]}" > "$OUT/logs/sil-config.log" 2>&1 || { cat "$OUT/logs/sil-config.log" >&2; die "invalid configuration (see above)"; }
 read -r -a NODES < "$OUT/params/nodes.txt"   # start order, written by sil-config
 
@@ -97,6 +101,7 @@ exe_of() {  # node name -> executable
     star_tracker) echo "$ROOT/install/balloon_sensors/lib/balloon_sensors/star_tracker_node" ;;
     encoder) echo "$ROOT/install/balloon_sensors/lib/balloon_sensors/encoder_node" ;;
     imu) echo "$ROOT/install/balloon_sensors/lib/balloon_sensors/imu_node" ;;
+    sensors) echo "$ROOT/install/balloon_sensors/lib/balloon_sensors/sensors_node" ;;
     controller) echo "$ROOT/install/balloon_controller/lib/balloon_controller/controller_node" ;;
     arbiter) echo "$ROOT/install/balloon_controller/lib/balloon_controller/arbiter_node" ;;
     recorder) echo "$ROOT/install/balloon_tools/bin/recorder_node" ;;
@@ -110,7 +115,7 @@ start_node() {
   [ -x "$exe" ] || die "node executable $exe is missing: run scripts/setup.sh"
   local prio=()
   case "$name" in
-    plant|star_tracker|encoder|imu|controller) [ -n "$RTPRIO" ] && prio=(chrt -f "$RTPRIO") ;;
+    plant|sensors|star_tracker|encoder|imu|controller) [ -n "$RTPRIO" ] && prio=(chrt -f "$RTPRIO") ;;
   esac
   # own process group (setsid) so that a signal reaches the node and nothing else
   setsid "${prio[@]}" "$exe" --ros-args --params-file "$OUT/params/$name.yaml" -r __node:="$name" \
@@ -153,7 +158,7 @@ STOPPING=0
 stop_all() {  # plant first (no new data), then consumers, the recorder last (it drains)
   STOPPING=1
   local n
-  for n in plant star_tracker encoder imu controller arbiter; do stop_node "$n" INT 10 || true; done
+  for n in plant sensors star_tracker encoder imu controller arbiter; do stop_node "$n" INT 10 || true; done
   stop_node recorder INT 30 || true
 }
 on_signal() {
@@ -197,7 +202,7 @@ fi
 wait "${PID[plant]}"; plant_rc=$?; unset "PID[plant]"
 rc=0
 [ "$plant_rc" = 0 ] || { echo "sil.sh: plant exited with $plant_rc; see $OUT/logs/plant.log" >&2; rc=1; }
-for n in star_tracker encoder imu controller arbiter; do
+for n in sensors star_tracker encoder imu controller arbiter; do
   # the flight is over and these nodes hold no data: one that does not stop on SIGINT is killed
   # (stop_node) and reported, but the run stands; the recorder must close its bag cleanly.
   stop_node "$n" INT 10 || echo "sil.sh: warning: node '$n' did not stop on SIGINT within 10 s (killed after the flight; see $OUT/logs/$n.log)" >&2

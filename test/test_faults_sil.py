@@ -26,6 +26,7 @@ EXE = {
     "star_tracker": ROOT / "install/balloon_sensors/lib/balloon_sensors/star_tracker_node",
     "encoder": ROOT / "install/balloon_sensors/lib/balloon_sensors/encoder_node",
     "imu": ROOT / "install/balloon_sensors/lib/balloon_sensors/imu_node",
+    "sensors": ROOT / "install/balloon_sensors/lib/balloon_sensors/sensors_node",
     "controller": ROOT / "install/balloon_controller/lib/balloon_controller/controller_node",
     "arbiter": ROOT / "install/balloon_controller/lib/balloon_controller/arbiter_node",
     "recorder": ROOT / "install/balloon_tools/bin/recorder_node",
@@ -228,7 +229,9 @@ class _Graph:
     def stop_others(self) -> dict[str, int]:
         """SIGINT every node but the plant; their exit codes."""
         rcs = {}
-        for n in ("star_tracker", "encoder", "imu", "controller", "arbiter", "recorder"):
+        # reverse start order (sensors, controller, arbiter), the recorder last: it drains
+        order = [n for n in reversed(self.nodes) if n not in ("plant", "recorder")]
+        for n in [*order, "recorder"]:
             if self.procs[n].poll() is None:
                 os.killpg(self.procs[n].pid, signal.SIGINT)
             rcs[n] = self.procs[n].wait(30)
@@ -485,7 +488,7 @@ def test_unknown_arguments(tmp_path):
     assert not (tmp_path / "o").exists()
 
 
-@pytest.mark.parametrize("node", ["imu", "encoder", "star_tracker"])
+@pytest.mark.parametrize("node", ["sensors", "imu", "encoder", "star_tracker"])
 def test_sensor_node_rejects_unknown_argument_and_bad_param_file(tmp_path, node, ros_domain):
     env = dict(os.environ, ROS_DOMAIN_ID=str(ros_domain), ROS_LOG_DIR=str(tmp_path / "ros"))
     r = subprocess.run(

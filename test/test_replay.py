@@ -212,8 +212,8 @@ def test_comparison_names_the_first_differing_field(flight):
 
     fl = load_flight(flight / "bag", 0.01, perfect=False)
     assert len(fl.ticks) == TICKS
-    # every tick holds its actuator state and the three sensor syncs
-    assert all(sum(t == "/sensors/sync" for t, _r in tick.msgs) == 3 for tick in fl.ticks)
+    # every tick holds its actuator state and the sync of each sensor node (one: sensors)
+    assert all(sum(t == "/sensors/sync" for t, _r in tick.msgs) == 1 for tick in fl.ticks)
     assert compare_bags(fl.outputs, fl.outputs, fl.types)["identical"]
     store = make_typestore()
     changed = {t: list(v) for t, v in fl.outputs.items()}

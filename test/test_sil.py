@@ -24,6 +24,8 @@ SEED = 7
 
 RATES = {  # topic: messages per sim second in the lock-stepped schedule
     "/plant/state": 100,
+    "/plant/sensor_truth": 20,  # one control period of truth per message (lock-step)
+    "/sensors/sync": 20,  # one sensors node: one barrier per tick
     "/sensors/imu": 100,
     "/sensors/mag": 100,
     "/sensors/encoder": 20,
@@ -60,7 +62,7 @@ def test_sil_run_records_every_topic_at_its_rate_without_loss(sil_run):
     assert "report:" in stdout
     for f in ("bag/metadata.yaml", "metrics.json", "report/report.html", "params/plant.yaml"):
         assert (out / f).is_file(), f
-    for node in ("plant", "controller", "arbiter", "imu", "encoder", "star_tracker", "recorder"):
+    for node in ("plant", "controller", "arbiter", "sensors", "recorder"):
         assert "READY" in (out / "logs" / f"{node}.log").read_text(), node
     data = read_bag(out / "bag")
     assert not data.problems, data.problems
@@ -100,6 +102,37 @@ def test_sil_commands_equal_in_process_run(sil_run, tmp_path):
     ) or sil_metrics["actuator"]["max_abs_delta_2"] == pytest.approx(
         metrics["max_abs_delta_m"], rel=0, abs=1e-12
     )
+
+
+def test_separate_sensor_processes_fly_the_same_commands(tmp_path):
+    """``--separate-sensors`` (star tracker, encoder and IMU as three processes, three syncs per
+    tick) flies exactly the commands of the default single sensors node and of the in-process
+    run: the layout of the sensor processes is not part of the result."""
+    from balloon_tools.runner import run
+
+    duration = 8.0
+    out = tmp_path / "separate"
+    proc = subprocess.run(
+        [
+            *(str(SIL), "--duration", str(duration), "--seed", str(SEED), "--out", str(out)),
+            *("--separate-sensors", "--no-analysis"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    for node in ("star_tracker", "encoder", "imu"):
+        assert "READY" in (out / "logs" / f"{node}.log").read_text(), node
+    assert not (out / "logs" / "sensors.log").exists()
+    data = read_bag(out / "bag")
+    syncs = data["/sensors/sync"]
+    assert sorted(set(syncs["node"])) == ["encoder", "imu", "star_tracker"]
+    assert len(syncs["node"]) == 3 * (round(duration * 20) + 1)
+    run("nominal", duration=duration, seed=SEED, out=tmp_path / "inproc")
+    ts = np.load(tmp_path / "inproc" / "timeseries.npz")
+    u_sil = np.asarray(data["/actuator/command"]["u"], float)
+    np.testing.assert_array_equal(u_sil, np.column_stack([ts["u_1"], ts["u_2"]]))
 
 
 def test_sigint_mid_run_stops_everything_and_leaves_a_readable_bag(tmp_path):

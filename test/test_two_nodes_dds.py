@@ -1,10 +1,10 @@
 """Two nodes as separate OS processes exchange balloon_msgs over DDS, and stop cleanly.
 
-The plant node (real-time mode) publishes /plant/state; the IMU node, another process,
-turns it into sensor_msgs/Imu. The test listens to both and checks their content against
-physics (truth stamps on the 10 ms grid with a counter without gaps, the IMU reading the truth
-it was given within its error budget, gravity along payload z), then stops both with SIGINT
-and checks their exit codes and that no process is left behind.
+The plant node (real-time mode) publishes /plant/state and /plant/sensor_truth; the IMU node,
+another process, turns the latter into sensor_msgs/Imu. The test listens to both and checks
+their content against physics (truth stamps on the 10 ms grid with a counter without gaps, the
+IMU reading the truth it was given within its error budget, gravity along payload z), then
+stops both with SIGINT and checks their exit codes and that no process is left behind.
 """
 
 import math
@@ -51,7 +51,8 @@ def test_plant_and_imu_processes_exchange_messages(procs, ros_env, tmp_path, lis
     imu = procs.start(
         [str(IMU), "--ros-args", "-p", "use_sim_time:=true"], ros_env, tmp_path / "imu.log"
     )
-    # real time, no lock-step: the plant waits for its two subscribers (IMU node + us)
+    # real time, no lock-step: the plant waits for its subscribers (us on /plant/state, the
+    # IMU node on /plant/sensor_truth)
     plant = procs.start(
         [
             str(PLANT),
@@ -59,7 +60,9 @@ def test_plant_and_imu_processes_exchange_messages(procs, ros_env, tmp_path, lis
             "-p",
             "realtime:=true",
             "-p",
-            "expected_subscribers:=2",
+            "expected_subscribers:=1",
+            "-p",
+            "expected_truth_subscribers:=1",
             "-p",
             "duration:=60.0",
             "-p",

@@ -20,6 +20,7 @@ set(MSG_FILES
   msg/ReleaseCommand.msg
   msg/ReleaseTruth.msg
   msg/SensorSync.msg
+  msg/SensorTruth.msg
 )
 
 rosidl_generate_interfaces(${PROJECT_NAME}

@@ -28,6 +28,7 @@ setup(
             "star_tracker_node = balloon_sensors.nodes:main_star_tracker",
             "encoder_node = balloon_sensors.nodes:main_encoder",
             "imu_node = balloon_sensors.nodes:main_imu",
+            "sensors_node = balloon_sensors.nodes:main_sensors",
         ],
     },
 )

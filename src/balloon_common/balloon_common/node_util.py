@@ -259,10 +259,13 @@ def run_node(
         return 2
     node = None
     code = 0
+    profiler = _profiler()
     try:
         node = factory()
         # start-up garbage (imports, gains design) is never freed: keep it out of the GC's scans
         gc.freeze()
+        if profiler is not None:
+            profiler.enable()
         if spin is None:
             executor = LeanExecutor()
             executor.add_node(node)
@@ -275,7 +278,30 @@ def run_node(
         print(f"{prog}: error: {exc}", file=sys.stderr)
         code = 2
     finally:
+        if profiler is not None:
+            profiler.disable()
+            _dump_profile(profiler, node.get_name() if node is not None else prog)
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
     return code
+
+
+def _profiler() -> Any:
+    """A CPU-time cProfile when ``BALLOON_PROFILE_DIR`` is set (development aid), else None."""
+    import os
+
+    if not os.environ.get("BALLOON_PROFILE_DIR"):
+        return None
+    import cProfile
+
+    return cProfile.Profile(time.process_time)
+
+
+def _dump_profile(profiler: Any, name: str) -> None:
+    """Write ``$BALLOON_PROFILE_DIR/<node>.prof`` (read it with ``python -m pstats``)."""
+    import os
+
+    out = Path(os.environ["BALLOON_PROFILE_DIR"])
+    out.mkdir(parents=True, exist_ok=True)
+    profiler.dump_stats(str(out / f"{name}.prof"))

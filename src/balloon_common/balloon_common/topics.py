@@ -16,11 +16,14 @@ __all__ = [
     "PLANT_STATE",
     "RELEASE_TRUTH",
     "SENSOR_SYNC",
+    "SENSOR_TRUTH",
     "STAR_TRACKER",
 ]
 
 CLOCK = "/clock"  # rosgraph_msgs/Clock, published by the plant (sim time owner)
 PLANT_STATE = "/plant/state"  # balloon_msgs/PlantState, truth, every plant step (100 Hz)
+# balloon_msgs/SensorTruth: the truth the sensor emulators sample, a control period per message
+SENSOR_TRUTH = "/plant/sensor_truth"
 ACTUATOR_STATE = "/plant/actuator_state"  # balloon_msgs/ActuatorState, every control tick
 DISTURBANCE_TRUTH = "/plant/disturbance"  # balloon_msgs/DisturbanceTruth, every control tick
 RELEASE_TRUTH = "/plant/release_truth"  # balloon_msgs/ReleaseTruth, once, on release
@@ -38,6 +41,7 @@ DROP_RELEASE = "/drop/release"  # balloon_msgs/ReleaseCommand, once
 ALL_TOPICS = {
     CLOCK: "rosgraph_msgs/msg/Clock",
     PLANT_STATE: "balloon_msgs/msg/PlantState",
+    SENSOR_TRUTH: "balloon_msgs/msg/SensorTruth",
     ACTUATOR_STATE: "balloon_msgs/msg/ActuatorState",
     DISTURBANCE_TRUTH: "balloon_msgs/msg/DisturbanceTruth",
     RELEASE_TRUTH: "balloon_msgs/msg/ReleaseTruth",

@@ -19,6 +19,7 @@ from __future__ import annotations
 import math
 import sys
 import time
+from array import array
 from collections import OrderedDict
 
 import numpy as np
@@ -42,6 +43,7 @@ from balloon_msgs.msg import (
     PlantState,
     ReleaseCommand,
     ReleaseTruth,
+    SensorTruth,
 )
 
 from .initial import initial_state, rotation_to_quaternion
@@ -57,8 +59,14 @@ NODE_PARAMS: dict[str, tuple[float, float, float, str]] = {
     "duration": (300.0, 0.0, 1e7, "[s] sim time to run; 0 = until stopped"),
     "command_timeout": (10.0, 0.01, 3600.0, "[s wall] lock-step: wait for a command at most"),
     "startup_timeout": (60.0, 0.1, 3600.0, "[s wall] wait for subscribers/command publisher"),
-    "expected_subscribers": (3, 0, 100, "[-] subscribers of /plant/state to wait for"),
-    "expected_sensor_nodes": (3, 0, 100, "[-] lock-step: /sensors/sync publishers to wait for"),
+    "expected_subscribers": (1, 0, 100, "[-] subscribers of /plant/state to wait for"),
+    "expected_truth_subscribers": (
+        2,
+        0,
+        100,
+        "[-] subscribers of /plant/sensor_truth to wait for (sensor nodes + recorder)",
+    ),
+    "expected_sensor_nodes": (1, 0, 100, "[-] lock-step: /sensors/sync publishers to wait for"),
     "expected_actuator_subscribers": (1, 0, 100, "[-] lock-step: matched /plant/actuator_state"),
     "settle_time": (1.0, 0.0, 60.0, "[s wall] after discovery, before the first step"),
     "realtime_factor": (1.0, 0.01, 1000.0, "[-] real-time mode: sim seconds per wall second"),
@@ -151,7 +159,10 @@ class PlantNode(Node):
             node["command_watchdog"], node["watchdog_brake_accel"], self.params.K_delta
         )
         self.step = 0
-        self.seq = {k: 0 for k in ("state", "act", "dist", "rel")}
+        self.seq = {k: 0 for k in ("state", "truth", "act", "dist", "rel")}
+        # rows of the pending /plant/sensor_truth (the steps since the last control tick)
+        self._st_first: int | None = None
+        self._st: tuple[list[float], ...] = ([], [], [], [])
         self.u = np.zeros(2)
         self.commands: dict[int, np.ndarray] = {}
         self.history: OrderedDict[int, tuple] = OrderedDict()
@@ -160,6 +171,7 @@ class PlantNode(Node):
 
         self.pub_clock = self.create_publisher(Clock, topics.CLOCK, CLOCK_QOS)
         self.pub_state = self.create_publisher(PlantState, topics.PLANT_STATE, DATA_QOS)
+        self.pub_truth = self.create_publisher(SensorTruth, topics.SENSOR_TRUTH, DATA_QOS)
         self.pub_act = self.create_publisher(ActuatorState, topics.ACTUATOR_STATE, DATA_QOS)
         self.pub_dist = self.create_publisher(DisturbanceTruth, topics.DISTURBANCE_TRUTH, DATA_QOS)
         self.pub_rel = self.create_publisher(ReleaseTruth, topics.RELEASE_TRUTH, DECISION_QOS)
@@ -220,7 +232,9 @@ class PlantNode(Node):
     def publish_step(self, tr=None) -> None:
         """Publish /plant/state for the current step (``tr``: its truth, a
         :class:`~balloon_plant.sim.PlantTruth` or a row of a ``TruthBatch``; None: ask the
-        plant); on control ticks also /clock, /plant/actuator_state and /plant/disturbance."""
+        plant) and /plant/sensor_truth (lock-step: on control ticks, the steps since the last
+        tick; real time: every step); on control ticks also /clock, /plant/actuator_state and
+        /plant/disturbance."""
         t = self.step * self.params.dt_plant
         stamp = sec_to_stamp(t)
         tick = self.step % self.steps_per_tick == 0
@@ -254,6 +268,16 @@ class PlantNode(Node):
         m.capsule_tilt = float(tr.tilt)
         m.capsule_tilt_rate = float(tr.tilt_rate)
         m.energy = float(tr.energy)
+        if self._st_first is None:
+            self._st_first = self.step
+        sq, so, sf, se = self._st
+        sq.extend((m.orientation_p.x, m.orientation_p.y, m.orientation_p.z, m.orientation_p.w))
+        so.extend((m.omega_p.x, m.omega_p.y, m.omega_p.z))
+        sf.extend((m.specific_force_imu.x, m.specific_force_imu.y, m.specific_force_imu.z))
+        se.extend(m.tether_to_payload)
+        # the sensors' input first (it starts the control chain), then the full state
+        if tick or self.cfg["realtime"]:
+            self._publish_sensor_truth(stamp)
         self.pub_state.publish(m)
         if not tick:
             return
@@ -286,6 +310,26 @@ class PlantNode(Node):
         d.air_density = float(dist.density)
         d.air_density_gradient = -float(dist.density) / self.plant.atm.H_rho
         self.pub_dist.publish(d)
+
+    def _publish_sensor_truth(self, stamp) -> None:
+        """/plant/sensor_truth: the rows collected since the last tick, in one message."""
+        sq, so, sf, se = self._st
+        st = SensorTruth()
+        st.header.stamp = stamp
+        st.header.frame_id = "world"
+        st.seq = self.seq["truth"]
+        self.seq["truth"] += 1
+        st.first_step = int(self._st_first)
+        st.dt_plant = float(self.params.dt_plant)
+        st.n = len(so) // 3
+        st.orientation_p = array("d", sq)
+        st.omega_p = array("d", so)
+        st.specific_force_imu = array("d", sf)
+        st.tether_to_payload = array("d", se)
+        self.pub_truth.publish(st)
+        self._st_first = None
+        for rows in self._st:
+            rows.clear()
 
     def advance_tick(self) -> None:
         """Advance one control period with the held command, publishing every plant step but
@@ -329,6 +373,7 @@ class PlantNode(Node):
         lockstep = not self.cfg["realtime"]
         need = {
             ("subscribers", topics.PLANT_STATE): int(self.cfg["expected_subscribers"]),
+            ("subscribers", topics.SENSOR_TRUTH): int(self.cfg["expected_truth_subscribers"]),
         }
         if lockstep:
             n_sensors = int(self.cfg["expected_sensor_nodes"])
@@ -342,6 +387,10 @@ class PlantNode(Node):
             ("matched subscribers", topics.PLANT_STATE): (
                 self.pub_state.get_subscription_count,
                 int(self.cfg["expected_subscribers"]),
+            ),
+            ("matched subscribers", topics.SENSOR_TRUTH): (
+                self.pub_truth.get_subscription_count,
+                int(self.cfg["expected_truth_subscribers"]),
             ),
         }
         if lockstep:

@@ -29,31 +29,47 @@ DOMAIN = 150 + os.getpid() % 50
 DT_PLANT = 0.01  # [s]
 
 
-def _state_msg(k: int, truth_at):
+def _truth_msg(ks: list[int], truth_at, seq: int = 0):
+    """/plant/sensor_truth for the consecutive plant steps ``ks`` (as the plant builds it)."""
     from balloon_common.node_util import sec_to_stamp
-    from balloon_msgs.msg import PlantState
+    from balloon_msgs.msg import SensorTruth
 
-    tr = truth_at(k * DT_PLANT)
-    m = PlantState()
-    m.header.stamp = sec_to_stamp(k * DT_PLANT)
-    m.seq = k
-    q = quat_from_dcm(tr["C_PI"].T)
-    m.orientation_p.x, m.orientation_p.y, m.orientation_p.z, m.orientation_p.w = map(float, q)
-    m.omega_p.x, m.omega_p.y, m.omega_p.z = map(float, tr["omega_P"])
-    (m.specific_force_imu.x, m.specific_force_imu.y,
-     m.specific_force_imu.z) = map(float, tr["f_P"])  # fmt: skip
-    m.tether_to_payload = [float(v) for v in tr["angles"]]
+    m = SensorTruth()
+    m.header.stamp = sec_to_stamp(ks[-1] * DT_PLANT)
+    m.header.frame_id = "world"
+    m.seq = seq
+    m.first_step = ks[0]
+    m.dt_plant = DT_PLANT
+    m.n = len(ks)
+    quat, omega, f, ang = [], [], [], []
+    for k in ks:
+        tr = truth_at(k * DT_PLANT)
+        quat += [float(v) for v in quat_from_dcm(tr["C_PI"].T)]
+        omega += [float(v) for v in tr["omega_P"]]
+        f += [float(v) for v in tr["f_P"]]
+        ang += [float(v) for v in tr["angles"]]
+    m.orientation_p, m.omega_p, m.specific_force_imu, m.tether_to_payload = quat, omega, f, ang
     return m
 
 
-def _run(node_cls, steps: int, truth_at, overrides=()):
-    """Drive ``node_cls`` with ``steps`` truth messages; returns {topic: [msgs]} and the node."""
+def _batches(steps: int, per_message: int) -> list[list[int]]:
+    """Step groups as the plant publishes them: step 0 alone, then ``per_message`` at a time
+    (5: lock-step, one control period; 1: real time, every step)."""
+    out = [[0]]
+    for k in range(1, steps, per_message):
+        out.append(list(range(k, min(k + per_message, steps))))
+    return out
+
+
+def _run(node_cls, steps: int, truth_at, overrides=(), per_message: int = 5):
+    """Drive ``node_cls`` with the truth of ``steps`` plant steps, ``per_message`` steps per
+    /plant/sensor_truth message; returns {topic: [msgs]} and the node."""
     from sensor_msgs.msg import Imu as ImuMsg
     from sensor_msgs.msg import MagneticField
 
     from balloon_common import topics
     from balloon_common.qos import DATA_QOS
-    from balloon_msgs.msg import Encoder, PlantState, SensorSync
+    from balloon_msgs.msg import Encoder, SensorSync, SensorTruth
     from balloon_msgs.msg import StarTracker as StarTrackerMsg
 
     context = rclpy.Context()
@@ -62,7 +78,7 @@ def _run(node_cls, steps: int, truth_at, overrides=()):
     try:
         node = node_cls(context=context, parameter_overrides=list(overrides))
         driver = rclpy.create_node("driver", context=context)
-        pub = driver.create_publisher(PlantState, topics.PLANT_STATE, DATA_QOS)
+        pub = driver.create_publisher(SensorTruth, topics.SENSOR_TRUTH, DATA_QOS)
         got: dict[str, list] = {}
         types = {
             topics.STAR_TRACKER: StarTrackerMsg,
@@ -78,19 +94,28 @@ def _run(node_cls, steps: int, truth_at, overrides=()):
         executor.add_node(driver)
         for _ in range(50):  # discovery
             executor.spin_once(timeout_sec=0.02)
-            if pub.get_subscription_count() and node.count_publishers(topics.PLANT_STATE):
+            if pub.get_subscription_count() and node.count_publishers(topics.SENSOR_TRUTH):
                 break
-        for k in range(steps):
-            pub.publish(_state_msg(k, truth_at))
+        for seq, ks in enumerate(_batches(steps, per_message)):
+            pub.publish(_truth_msg(ks, truth_at, seq))
             for _ in range(200):
                 executor.spin_once(timeout_sec=0.05)
-                if node.n_states == k + 1:
+                if node.n_states == ks[-1] + 1:
                     break
         expected_syncs = (steps - 1) // 5 + 1
         for _ in range(200):
             if len(got[topics.SENSOR_SYNC]) >= expected_syncs:
                 break
             executor.spin_once(timeout_sec=0.05)
+
+        def drained() -> bool:  # every message the last sync announces has arrived
+            last = got[topics.SENSOR_SYNC][-1]
+            return all(len(got[t]) >= n for t, n in zip(last.topics, last.published, strict=True))
+
+        for _ in range(2000):
+            if got[topics.SENSOR_SYNC] and drained():
+                break
+            executor.spin_once(timeout_sec=0.01)
         for _ in range(10):
             executor.spin_once(timeout_sec=0.01)
         return got, node
@@ -195,7 +220,7 @@ def test_invalid_parameter_refused_naming_parameter_value_range():
         rclpy.try_shutdown(context=context)
 
 
-@pytest.mark.parametrize("main", ["main_star_tracker", "main_encoder", "main_imu"])
+@pytest.mark.parametrize("main", ["main_star_tracker", "main_encoder", "main_imu", "main_sensors"])
 def test_console_main_with_params_file(main, capsys, monkeypatch):
     """The shipped YAML loads in every node's main(); a bad value returns 2 with one line."""
     import threading
@@ -203,7 +228,12 @@ def test_console_main_with_params_file(main, capsys, monkeypatch):
     import balloon_sensors.nodes as nodes
 
     monkeypatch.setenv("ROS_DOMAIN_ID", str(DOMAIN))  # never talk to a run on the default domain
-    group = {"main_star_tracker": "star_tracker", "main_encoder": "encoder", "main_imu": "imu"}
+    group = {
+        "main_star_tracker": "star_tracker",
+        "main_encoder": "encoder",
+        "main_imu": "imu",
+        "main_sensors": "imu",
+    }
     args = ["node", "--ros-args", "--params-file", str(default_config_path())]
     timer = threading.Timer(1.0, rclpy.shutdown)  # the default context main() initialised
     timer.start()
@@ -238,3 +268,51 @@ def test_star_tracker_node_outage_and_dropout(truth):
         assert np.all(np.isnan([m.orientation.x, m.orientation.w])) == outage
         assert (m.orientation_covariance[0] == -1.0) == outage
     assert [m.seq for m in msgs] == list(range(5))  # publisher counter: no gap visible
+
+
+@pytest.mark.parametrize("per_message", [1, 5])
+def test_sensor_suite_equals_the_three_nodes(truth, per_message):
+    """``sensors_node`` (the three models in one process, one truth subscription and one sync)
+    publishes on every topic exactly what the single-sensor nodes publish, message for message,
+    whether the truth comes a step or a control period per message; its sync lists all four
+    topics with their counts."""
+    from balloon_common import topics
+    from balloon_sensors.nodes import EncoderNode, ImuNode, SensorSuiteNode, StarTrackerNode
+
+    steps = 131
+    suite, node = _run(SensorSuiteNode, steps, truth, per_message=per_message)
+    assert node.get_name() == "sensors_node"
+    singles = {}
+    for cls in (StarTrackerNode, EncoderNode, ImuNode):
+        got, _ = _run(cls, steps, truth, per_message=5)
+        singles.update({k: v for k, v in got.items() if k != topics.SENSOR_SYNC and v})
+    assert set(singles) == {topics.STAR_TRACKER, topics.ENCODER, topics.IMU, topics.MAG}
+    for topic, msgs in singles.items():
+        assert len(suite[topic]) == len(msgs) > 0, topic
+        assert suite[topic] == msgs, topic  # rosidl messages compare field by field
+    syncs = suite[topics.SENSOR_SYNC]
+    assert len(syncs) == (steps - 1) // 5 + 1
+    last = syncs[-1]
+    assert last.node == "sensors_node"
+    assert last.topics == [topics.STAR_TRACKER, topics.ENCODER, topics.IMU, topics.MAG]
+    assert list(last.published) == [len(singles[t]) for t in last.topics]
+
+
+def test_truth_with_another_dt_plant_is_refused(truth, caplog):
+    """A truth message whose dt_plant differs from the node's is logged and not sampled."""
+    from balloon_common import topics
+    from balloon_sensors.nodes import ImuNode
+
+    over = [Parameter("dt_plant", Parameter.Type.DOUBLE, 0.02),
+            Parameter("dt_control", Parameter.Type.DOUBLE, 0.1)]  # fmt: skip
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=DOMAIN)
+    try:
+        node = ImuNode(context=context, parameter_overrides=over)
+        node._on_truth(_truth_msg([0, 1, 2], truth))
+        assert node.n_states == 0 and node._published[topics.IMU] == 0
+        node.dt_plant = DT_PLANT
+        node._on_truth(_truth_msg([0, 1, 2], truth))
+        assert node.n_states == 3 and node._published[topics.IMU] == 3
+    finally:
+        rclpy.try_shutdown(context=context)

@@ -4,8 +4,9 @@ From a scenario, a master seed and the command-line choices it resolves every pa
 every node, validates them with each package's own validation (so a bad value stops here, with
 the package's message, before any process starts) and writes::
 
-    OUT/plant.yaml OUT/star_tracker.yaml OUT/encoder.yaml OUT/imu.yaml
-    OUT/controller.yaml OUT/arbiter.yaml OUT/recorder.yaml   (each '/**: ros__parameters: ...')
+    OUT/plant.yaml OUT/sensors.yaml OUT/controller.yaml OUT/arbiter.yaml OUT/recorder.yaml
+                     (each '/**: ros__parameters: ...'; ``--separate-sensors``:
+                     OUT/star_tracker.yaml OUT/encoder.yaml OUT/imu.yaml instead of sensors.yaml)
     OUT/plant_physics.yaml  the flight software's plant model alone (what the controller and the
                      arbiter design their LQR and estimator on: defaults + the scenario's
                      ``plant:``; plant.yaml adds the scenario's ``truth:`` overrides, which only
@@ -31,11 +32,33 @@ from balloon_common.paramfile import flatten, nest
 
 from .runner import Scenario, derive_seeds, load_scenario, truth_overrides
 
-__all__ = ["NODES", "ResolvedRun", "register", "resolve", "write_node_params"]
+__all__ = [
+    "NODES",
+    "SENSOR_LAYOUTS",
+    "ResolvedRun",
+    "node_order",
+    "register",
+    "resolve",
+    "write_node_params",
+]
 
-#: Start order of the SIL nodes (the recorder first so it sees everything, the plant last).
-NODES = ("recorder", "arbiter", "controller", "star_tracker", "encoder", "imu", "plant")
+#: The sensor models (parameter groups of config/sensors.yaml, one node each when separate).
 SENSOR_NODES = ("star_tracker", "encoder", "imu")
+#: Sensor node layouts: ``suite`` = the three models in one ``sensors_node`` process (default:
+#: one truth delivery and one sync per step instead of three, docs/architecture.md "Speed");
+#: ``separate`` = one process per sensor.
+SENSOR_LAYOUTS = {"suite": ("sensors",), "separate": SENSOR_NODES}
+
+
+def node_order(sensor_layout: str = "suite") -> tuple[str, ...]:
+    """Start order of the SIL nodes (the recorder first so it sees everything, the plant last)."""
+    if sensor_layout not in SENSOR_LAYOUTS:
+        raise ValueError(f"sensor_layout: {sensor_layout!r} is not one of {sorted(SENSOR_LAYOUTS)}")
+    return ("recorder", "arbiter", "controller", *SENSOR_LAYOUTS[sensor_layout], "plant")
+
+
+#: Start order of the default layout.
+NODES = node_order()
 
 
 @dataclasses.dataclass(frozen=True)
@@ -136,27 +159,44 @@ def _git_revision() -> str:
         return "unknown"
 
 
-def write_node_params(run: ResolvedRun, out_dir: str | Path, bag_path: str | Path) -> Path:
-    """Write the per-node parameter files of ``run`` into ``out_dir``; returns ``out_dir``."""
+def write_node_params(
+    run: ResolvedRun,
+    out_dir: str | Path,
+    bag_path: str | Path,
+    sensor_layout: str = "suite",
+) -> Path:
+    """Write the per-node parameter files of ``run`` into ``out_dir``; returns ``out_dir``.
+
+    ``sensor_layout``: ``suite`` (one ``sensors`` node hosting the three models) or
+    ``separate`` (``star_tracker``, ``encoder``, ``imu``); the measurements are the same.
+    """
+    nodes = node_order(sensor_layout)
+    sensor_nodes = SENSOR_LAYOUTS[sensor_layout]
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    # Subscribers of /plant/state the plant waits for: the three sensors and the recorder,
-    # plus the controller when it reads truth (perfect-measurement mode).
-    expected = len(SENSOR_NODES) + 1 + (1 if run.perfect_sensors else 0)
+    # Subscribers the plant waits for: of /plant/state the recorder, plus the controller when
+    # it reads truth (perfect-measurement mode); of /plant/sensor_truth the sensor node(s) and
+    # the recorder.
+    expected = 1 + (1 if run.perfect_sensors else 0)
     plant = dict(run.plant) | {
         "duration": run.duration,
         "damper": run.damper,
         "realtime": run.realtime,
         "expected_subscribers": expected,
-        "expected_sensor_nodes": len(SENSOR_NODES),
+        "expected_truth_subscribers": len(sensor_nodes) + 1,
+        "expected_sensor_nodes": len(sensor_nodes),
         "expected_actuator_subscribers": 2,  # controller and recorder
         "dt_control": 1.0 / float(run.flight_software["controller.rate_hz"]),
     }
     plant.update({f"ic.{k}": float(v) for k, v in run.initial.items()})
     files: dict[str, dict[str, Any]] = {"plant": plant}
     schedule = {"dt_plant": float(run.plant["dt_plant"]), "dt_control": plant["dt_control"]}
-    for name in SENSOR_NODES:
-        files[name] = {name: run.sensors[name], "use_sim_time": True} | schedule
+    if sensor_layout == "suite":
+        files["sensors"] = {g: run.sensors[g] for g in SENSOR_NODES}
+        files["sensors"] |= {"use_sim_time": True} | schedule
+    else:
+        for name in SENSOR_NODES:
+            files[name] = {name: run.sensors[name], "use_sim_time": True} | schedule
     fsw = nest(run.flight_software)
     shell = {
         "use_sim_time": True,
@@ -164,7 +204,7 @@ def write_node_params(run: ResolvedRun, out_dir: str | Path, bag_path: str | Pat
         "lockstep": not run.realtime,
         "damper": run.damper,
         "dt_plant": float(run.plant["dt_plant"]),
-        "sensor_nodes": list(SENSOR_NODES),  # node names as scripts/sil.sh starts them
+        "sensor_nodes": list(sensor_nodes),  # node names as scripts/sil.sh starts them
     }
     files["controller"] = fsw | shell
     files["arbiter"] = fsw | shell
@@ -182,7 +222,7 @@ def write_node_params(run: ResolvedRun, out_dir: str | Path, bag_path: str | Pat
         + yaml.safe_dump(physics, sort_keys=False),
         encoding="utf-8",
     )
-    (out / "nodes.txt").write_text(" ".join(NODES) + "\n", encoding="utf-8")
+    (out / "nodes.txt").write_text(" ".join(nodes) + "\n", encoding="utf-8")
     summary = {
         "scenario": dataclasses.asdict(run.scenario),
         "seed": run.seed,
@@ -191,6 +231,7 @@ def write_node_params(run: ResolvedRun, out_dir: str | Path, bag_path: str | Pat
         "damper": run.damper,
         "perfect_sensors": run.perfect_sensors,
         "realtime": run.realtime,
+        "sensor_layout": sensor_layout,
         "git_revision": _git_revision(),
         "parameters": {k: v for k, v in files.items()},
         "plant_physics": model,
@@ -218,6 +259,11 @@ def register(subparsers) -> None:
     g.add_argument("--no-damper", dest="damper", action="store_false")
     p.add_argument("--perfect-sensors", action="store_true", default=None)
     p.add_argument("--realtime", action="store_true", help="real-time paced run")
+    p.add_argument(
+        "--separate-sensors",
+        action="store_true",
+        help="one process per sensor (star_tracker, encoder, imu) instead of one sensors node",
+    )
     p.add_argument("--bag", help="bag path for the recorder (default: OUT/../bag)")
     p.add_argument("--out", required=True, help="directory for the parameter files")
     p.set_defaults(func=_run)
@@ -240,6 +286,7 @@ def _run(args) -> int:
         print(f"balloon sil-config: error: {exc}", file=sys.stderr)
         return 2
     bag = args.bag or str(Path(args.out).resolve().parent / "bag")
-    out = write_node_params(run, args.out, bag)
-    print(f"wrote the parameter files of {len(NODES)} nodes to {out}")
+    layout = "separate" if args.separate_sensors else "suite"
+    out = write_node_params(run, args.out, bag, layout)
+    print(f"wrote the parameter files of {len(node_order(layout))} nodes to {out}")
     return 0
