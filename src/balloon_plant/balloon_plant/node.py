@@ -163,6 +163,7 @@ class PlantNode(Node):
         # rows of the pending /plant/sensor_truth (the steps since the last control tick)
         self._st_first: int | None = None
         self._st: tuple[list[float], ...] = ([], [], [], [])
+        self._staged: list[PlantState] = []  # lock-step: states of the period, not yet sent
         self.u = np.zeros(2)
         self.commands: dict[int, np.ndarray] = {}
         self.history: OrderedDict[int, tuple] = OrderedDict()
@@ -229,27 +230,15 @@ class PlantNode(Node):
             self.stop_requested = True
 
     # -- publishing --------------------------------------------------------------------------
-    def publish_step(self, tr=None) -> None:
-        """Publish /plant/state for the current step (``tr``: its truth, a
-        :class:`~balloon_plant.sim.PlantTruth` or a row of a ``TruthBatch``; None: ask the
-        plant) and /plant/sensor_truth (lock-step: on control ticks, the steps since the last
-        tick; real time: every step); on control ticks also /clock, /plant/actuator_state and
-        /plant/disturbance."""
-        t = self.step * self.params.dt_plant
-        stamp = sec_to_stamp(t)
-        tick = self.step % self.steps_per_tick == 0
-        if tick:
-            # /clock at the control rate, for sim-time consumers outside the loop (the recorder
-            # stamps the bag with it); the graph's nodes time their work by message stamps.
-            self.pub_clock.publish(Clock(clock=stamp))
-        if tr is None:
-            tr = self.plant.truth()
-        n = self.plant.nq
+    def _state(self, tr) -> PlantState:
+        """The PlantState of the current step from its truth ``tr``; its sensor-truth row is
+        appended to the pending /plant/sensor_truth."""
         m = PlantState()
-        m.header.stamp = stamp
+        m.header.stamp = sec_to_stamp(self.step * self.params.dt_plant)
         m.header.frame_id = "world"
         m.seq = self.seq["state"]
         self.seq["state"] += 1
+        n = self.plant.nq
         q, qd = tr.q, tr.qd
         (m.x_i, m.y_i, m.z_i, m.phi_b, m.theta_b, m.psi_b, m.phi_t, m.theta_t, m.phi_p,
          m.theta_p, m.psi_p, m.delta_1, m.delta_2) = (float(v) for v in q[:13])  # fmt: skip
@@ -275,14 +264,42 @@ class PlantNode(Node):
         so.extend((m.omega_p.x, m.omega_p.y, m.omega_p.z))
         sf.extend((m.specific_force_imu.x, m.specific_force_imu.y, m.specific_force_imu.z))
         se.extend(m.tether_to_payload)
-        # the sensors' input first (it starts the control chain), then the full state
+        return m
+
+    def stage_step(self, tr) -> None:
+        """Lock-step: build the state of the current (not a tick) step from its truth ``tr``
+        now; it is published by the next :meth:`publish_step`, after the sensor truth."""
+        self._staged.append(self._state(tr))
+
+    def publish_step(self, tr=None) -> None:
+        """Publish /plant/state for the current step (``tr``: its truth, a
+        :class:`~balloon_plant.sim.PlantTruth` or a row of a ``TruthBatch``; None: ask the
+        plant) and /plant/sensor_truth (lock-step: on control ticks, the steps since the last
+        tick; real time: every step); on control ticks also /clock, /plant/actuator_state and
+        /plant/disturbance.
+
+        Order: the sensor truth first (it starts the control chain: the sensors work while the
+        plant publishes the rest), then the staged states of the period, /clock, this step's
+        state and the tick's other topics (the recorder stamps each message with the last
+        /clock it had: a step's state is stamped by the clock of its own period)."""
+        stamp = sec_to_stamp(self.step * self.params.dt_plant)
+        tick = self.step % self.steps_per_tick == 0
+        m = self._state(self.plant.truth() if tr is None else tr)
         if tick or self.cfg["realtime"]:
             self._publish_sensor_truth(stamp)
+        for staged in self._staged:
+            self.pub_state.publish(staged)
+        self._staged.clear()
+        if tick:
+            # /clock at the control rate, for sim-time consumers outside the loop (the recorder
+            # stamps the bag with it); the graph's nodes time their work by message stamps.
+            self.pub_clock.publish(Clock(clock=stamp))
         self.pub_state.publish(m)
         if not tick:
             return
+        q = (m.delta_1, m.delta_2)
         self.history[self.step] = (m.capsule_tilt, m.capsule_tilt_rate, m.orientation_p,
-                                   m.omega_p, q[11:13])  # fmt: skip
+                                   m.omega_p, q)  # fmt: skip
         while len(self.history) > _TRUTH_HISTORY:
             self.history.popitem(last=False)
         act = self.plant.actuator_state()
@@ -332,8 +349,9 @@ class PlantNode(Node):
             rows.clear()
 
     def advance_tick(self) -> None:
-        """Advance one control period with the held command, publishing every plant step but
-        the last (the caller publishes the tick's state with the tick's other topics).
+        """Advance one control period with the held command; every plant step but the last is
+        published (real time) or staged (lock-step); the caller publishes the tick's state
+        with the tick's other topics (and the staged states).
 
         Lock-step: the whole period in two compiled calls (all steps but the last, then the
         last alone so that ``actuator_state()`` flags that step), exactly as the in-process
@@ -358,7 +376,7 @@ class PlantNode(Node):
         self.plant.advance(self.u, dt)
         for i in range(n - 1):
             self.step += 1
-            self.publish_step(_TruthRow(batch, i))
+            self.stage_step(_TruthRow(batch, i))
         self.step += 1
 
     def wait_for_graph(self, executor) -> None:
