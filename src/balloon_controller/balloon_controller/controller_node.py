@@ -49,6 +49,7 @@ from balloon_msgs.msg import (
 from .controller import Controller
 from .estimator import Estimator, TruthEstimator, feed_canonical, gyro_variance
 from .node_common import declare_fsw_parameters, design_or_load_gains, stamp_ns_to_t
+from .warmup import warm_up
 
 __all__ = ["ControllerNode", "estimate_to_msg", "main", "plant_state_to_q"]
 
@@ -148,6 +149,21 @@ class ControllerNode(Node):
         self.dt = float(own["dt_plant"])
         self.dt_ns = round(self.dt * 1e9)
         self.dt_ctl = cfg.controller.dt
+        if not self.perfect:
+            # compiled kernels loaded now, not on the first ticks (balloon_controller.warmup)
+            w = warm_up(
+                lambda: Estimator(self.models, cfg.estimator),
+                lambda: Controller(
+                    self.gains, cfg.controller, plant_params=self.params, damper=self.damper
+                ),
+                self.dt,
+                self.dt_ctl,
+            )
+            self.get_logger().info(
+                f"warm-up: 3 s of synthetic ticks in {w['total_s']:.2f} s (first tick "
+                f"{w['first_tick_s'] * 1e3:.1f} ms, largest {w['max_tick_s'] * 1e3:.1f} ms, "
+                f"last {w['last_tick_s'] * 1e3:.2f} ms)"
+            )
         self.n_ctl = round(self.dt_ctl / self.dt)
         self.lockstep = bool(own["lockstep"])
         self.sensor_nodes = list(own["sensor_nodes"])
