@@ -1,8 +1,11 @@
 """rosbag2 recorder of the balloon graph (rclpy raw subscriptions -> rosbags Writer).
 
 * Subscribes to every topic of ``balloon_common.topics.ALL_TOPICS`` (parameters ``include`` /
-  ``exclude``) and, every ``discovery_period`` seconds, to any new topic of the graph
-  (``get_topic_names_and_types``). Subscriptions are ``raw=True``: the CDR bytes are written
+  ``exclude``) and, on graph discovery, to any new topic of the graph
+  (``get_topic_names_and_types``). Discovery runs every ``discovery_period`` wall seconds while
+  the graph changes and backs off (doubling) to ``discovery_period_max`` while it does not:
+  its graph queries, every 0.5 s, made late control ticks of a real-time run every 0.5 s
+  (docs/architecture.md, "Speed"). Subscriptions are ``raw=True``: the CDR bytes are written
   as received, never deserialised.
 * QoS: a topic with publishers is subscribed with a profile compatible with all of them
   (RELIABLE if every publisher is, TRANSIENT_LOCAL if every publisher is, deep KEEP_LAST
@@ -259,6 +262,17 @@ class Recorder:
         self.include = [t for t in self.include if t]
         self.discover = bool(declare("discover", True, "also record topics found at runtime"))
         period = float(declare("discovery_period", 0.5, "graph discovery period [s, wall]"))
+        period_max = float(
+            declare("discovery_period_max", 8.0, "discovery period while the graph is unchanged")
+        )
+        if not 0.01 <= period <= period_max <= 3600.0:
+            raise ValueError(
+                f"discovery_period = {period!r}, discovery_period_max = {period_max!r}: need "
+                "0.01 <= discovery_period <= discovery_period_max <= 3600 s"
+            )
+        self._max_skip = max(1, int(period_max / period))  # in discovery_period units
+        self._skip = self._wait = 1
+        self._pub_sig: dict[str, tuple] = {}
         flush = float(declare("flush_period", 1.0, "MCAP chunk flush period [s, wall]"))
         self.depth = int(declare("depth", 1000, "subscription history depth [messages]"))
         self.batch = int(declare("batch", 200, "max messages taken per callback [messages]"))
@@ -291,7 +305,7 @@ class Recorder:
         from rclpy.clock import Clock, ClockType
 
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self.timer = node.create_timer(period, self._discover, clock=self._steady)
+        self.timer = node.create_timer(period, self._on_discovery_timer, clock=self._steady)
         self._discover()
         # "READY" is what scripts/sil.sh waits for in the node's log
         log.info(
@@ -359,21 +373,38 @@ class Recorder:
         except (AttributeError, ImportError):
             return None
 
-    def _discover(self) -> None:
+    def _on_discovery_timer(self) -> None:
+        """Discover now, or skip while backing off (interval doubles while nothing changes)."""
+        self._wait -= 1
+        if self._wait > 0:
+            return
+        changed = self._discover()
+        self._skip = 1 if changed else min(2 * self._skip, self._max_skip)
+        self._wait = self._skip
+
+    def _discover(self) -> bool:
+        """New topics and publisher QoS; True when anything changed since the last call."""
         from balloon_tools.bag import qos_to_rosbags
 
         known = dict(self.types)
+        changed = False
         if self.discover:
             for topic, types in self.node.get_topic_names_and_types():
                 if topic not in known and self._wanted(topic) and types:
                     self._subscribe(topic, _ros_type(types[0]))
+                    changed = True
         for topic, msgtype in known.items():
             pubs = self._publisher_qos(topic)
+            sig = tuple((int(p.reliability), int(p.durability), int(p.depth)) for p in pubs)
+            if sig != self._pub_sig.get(topic):
+                self._pub_sig[topic] = sig
+                changed = True
             if pubs:
                 # update offered profiles (written when the topic's first message arrives) and
                 # re-subscribe if our request is incompatible with a publisher
                 self.sink.add_topic(topic, msgtype, [qos_to_rosbags(p) for p in pubs])
                 self._subscribe(topic, msgtype)
+        return changed
 
     def _first(self, topic: str) -> None:
         """First message of a topic: make sure the offered QoS is known before it is written."""
