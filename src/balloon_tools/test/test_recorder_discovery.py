@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import os
 
 import pytest
@@ -43,7 +44,7 @@ def test_discovery_interval_doubles_while_unchanged_and_resets_on_change(tmp_pat
             rec._on_discovery_timer()
         # period 0.5 s, max 8 s: waits of 2, 4, 8, 16, 16, 16 periods while nothing changes;
         # the change found at the 7th discovery brings the next one a period later
-        gaps = [b - a for a, b in zip(runs, runs[1:], strict=False)]
+        gaps = [b - a for a, b in itertools.pairwise(runs)]
         assert gaps[:8] == [2, 4, 8, 16, 16, 16, 1, 2], (runs, gaps)
         rec.close()
     finally:
