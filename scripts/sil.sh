@@ -11,6 +11,8 @@
 #   --realtime             pace with the wall clock instead of lock-step (the default)
 #   --separate-sensors     star tracker, encoder and IMU as three processes (default: one
 #                          sensors node hosting the three models; the same measurements)
+#   --stop-on-release      end the flight at the arbiter's release (the plant stops within a
+#                          few ticks of it: the arbiter is outside the lock-step loop)
 #   --rt-priority N        run plant, sensor and controller nodes SCHED_FIFO at priority N (1-99;
 #                          needs CAP_SYS_NICE): the control chain of a --realtime run then keeps
 #                          its latency on a loaded machine, as on a flight computer
@@ -24,10 +26,10 @@
 set -uo pipefail
 
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
-usage() { sed -n '2,23p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//'; }
+usage() { sed -n '2,25p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//'; }
 die() { echo "sil.sh: $*" >&2; exit 2; }
 
-SCENARIO=nominal DURATION="" SEED=1 PARAMS="" DAMPER="" PERFECT=0 REALTIME=0 OUT="" DOMAIN="" ANALYSIS=1 RTPRIO="" SEPARATE=0
+SCENARIO=nominal DURATION="" SEED=1 PARAMS="" DAMPER="" PERFECT=0 REALTIME=0 OUT="" DOMAIN="" ANALYSIS=1 RTPRIO="" SEPARATE=0 STOPREL=0
 while [ $# -gt 0 ]; do
   case "$1" in
     --scenario) [ $# -ge 2 ] || die "--scenario needs a value"; SCENARIO="$2"; shift 2 ;;
@@ -39,6 +41,7 @@ while [ $# -gt 0 ]; do
     --perfect-sensors) PERFECT=1; shift ;;
     --realtime) REALTIME=1; shift ;;
     --separate-sensors) SEPARATE=1; shift ;;
+    --stop-on-release) STOPREL=1; shift ;;
     --rt-priority) [ $# -ge 2 ] || die "--rt-priority needs a value"; RTPRIO="$2"; shift 2 ;;
     --out) [ $# -ge 2 ] || die "--out needs a value"; OUT="$2"; shift 2 ;;
     --domain-id) [ $# -ge 2 ] || die "--domain-id needs a value"; DOMAIN="$2"; shift 2 ;;
@@ -91,6 +94,7 @@ cfg=(balloon sil-config --scenario "$SCENARIO" --seed "$SEED" --out "$OUT/params
 [ "$PERFECT" = 1 ] && cfg+=(--perfect-sensors)
 [ "$REALTIME" = 1 ] && cfg+=(--realtime)
 [ "$SEPARATE" = 1 ] && cfg+=(--separate-sensors)
+[ "$STOPREL" = 1 ] && cfg+=(--stop-on-release)
 "${cfg[@]}" > "$OUT/logs/sil-config.log" 2>&1 || { cat "$OUT/logs/sil-config.log" >&2; die "invalid configuration (see above)"; }
 read -r -a NODES < "$OUT/params/nodes.txt"   # start order, written by sil-config
 

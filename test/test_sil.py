@@ -8,6 +8,7 @@ with SIGINT mid-flight: every child stops and the bag still opens.
 
 import json
 import os
+import re
 import signal
 import subprocess
 import time
@@ -133,6 +134,35 @@ def test_separate_sensor_processes_fly_the_same_commands(tmp_path):
     ts = np.load(tmp_path / "inproc" / "timeseries.npz")
     u_sil = np.asarray(data["/actuator/command"]["u"], float)
     np.testing.assert_array_equal(u_sil, np.column_stack([ts["u_1"], ts["u_2"]]))
+
+
+def test_stop_on_release_ends_the_flight_at_the_release(tmp_path):
+    """``--stop-on-release``: the plant ends the run at the arbiter's release (within a few
+    ticks: the arbiter is outside the lock-step loop); the release and the capsule's true state
+    at it are those of the in-process run stopped at its release."""
+    from balloon_tools.runner import run
+
+    scn = ROOT / "src/balloon_tools/balloon_tools/scenarios/faults/base.yaml"  # release at ~5 s
+    out = tmp_path / "stop"
+    proc = subprocess.run(
+        [
+            *(str(SIL), "--scenario", str(scn), "--duration", "30", "--seed", "1"),
+            *("--out", str(out), "--stop-on-release"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    m = run(str(scn), duration=30.0, seed=1, stop_on_release=True)
+    drop = json.loads((out / "metrics.json").read_text())["drop"]
+    assert drop["released"] and drop["drop_epoch"] == pytest.approx(m["release_time_s"], abs=1e-9)
+    assert drop["true_tilt_deg"] == pytest.approx(m["release_true_tilt_deg"], rel=0, abs=1e-12)
+    assert drop["true_tilt_rate_deg_s"] == pytest.approx(
+        m["release_true_tilt_rate_deg_s"], rel=0, abs=1e-12
+    )
+    done = re.search(r"DONE: ([0-9.]+) s of sim time", (out / "logs" / "plant.log").read_text())
+    assert done and m["release_time_s"] <= float(done.group(1)) < m["release_time_s"] + 1.0
 
 
 def test_sigint_mid_run_stops_everything_and_leaves_a_readable_bag(tmp_path):

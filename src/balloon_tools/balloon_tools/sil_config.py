@@ -164,11 +164,13 @@ def write_node_params(
     out_dir: str | Path,
     bag_path: str | Path,
     sensor_layout: str = "suite",
+    stop_on_release: bool = False,
 ) -> Path:
     """Write the per-node parameter files of ``run`` into ``out_dir``; returns ``out_dir``.
 
     ``sensor_layout``: ``suite`` (one ``sensors`` node hosting the three models) or
     ``separate`` (``star_tracker``, ``encoder``, ``imu``); the measurements are the same.
+    ``stop_on_release``: the plant ends the run at the arbiter's release.
     """
     nodes = node_order(sensor_layout)
     sensor_nodes = SENSOR_LAYOUTS[sensor_layout]
@@ -182,6 +184,7 @@ def write_node_params(
         "duration": run.duration,
         "damper": run.damper,
         "realtime": run.realtime,
+        "stop_on_release": bool(stop_on_release),
         "expected_subscribers": expected,
         "expected_truth_subscribers": len(sensor_nodes) + 1,
         "expected_sensor_nodes": len(sensor_nodes),
@@ -232,6 +235,7 @@ def write_node_params(
         "perfect_sensors": run.perfect_sensors,
         "realtime": run.realtime,
         "sensor_layout": sensor_layout,
+        "stop_on_release": bool(stop_on_release),
         "git_revision": _git_revision(),
         "parameters": {k: v for k, v in files.items()},
         "plant_physics": model,
@@ -264,6 +268,11 @@ def register(subparsers) -> None:
         action="store_true",
         help="one process per sensor (star_tracker, encoder, imu) instead of one sensors node",
     )
+    p.add_argument(
+        "--stop-on-release",
+        action="store_true",
+        help="the plant ends the run at the arbiter's release",
+    )
     p.add_argument("--bag", help="bag path for the recorder (default: OUT/../bag)")
     p.add_argument("--out", required=True, help="directory for the parameter files")
     p.set_defaults(func=_run)
@@ -287,6 +296,6 @@ def _run(args) -> int:
         return 2
     bag = args.bag or str(Path(args.out).resolve().parent / "bag")
     layout = "separate" if args.separate_sensors else "suite"
-    out = write_node_params(run, args.out, bag, layout)
+    out = write_node_params(run, args.out, bag, layout, stop_on_release=args.stop_on_release)
     print(f"wrote the parameter files of {len(node_order(layout))} nodes to {out}")
     return 0
