@@ -231,7 +231,11 @@ class _SensorShell(Node):
                 f"this node's dt_plant {self.dt_plant!r} s: ignored"
             )
             return
-        tr = _Rows(msg)
+        try:
+            tr = _Rows(msg)
+        except ValueError as exc:
+            self.get_logger().error(f"{topics.SENSOR_TRUTH} seq {msg.seq}: {exc}: ignored")
+            return
         for i in range(tr.n):
             k = msg.first_step + i
             t = k * self.dt_plant
@@ -283,7 +287,7 @@ class _Rows:
 def _rows(values: Any, n: int, width: int, name: str) -> np.ndarray:
     a = np.frombuffer(values, dtype=np.float64) if len(values) else np.zeros(0)
     if a.size != n * width:
-        raise ValueError(f"{topics.SENSOR_TRUTH}: {name} has {a.size} values, not n x {width}")
+        raise ValueError(f"{name} has {a.size} values, not n x {width} = {n * width}")
     return a.reshape(n, width)
 
 

@@ -298,8 +298,9 @@ def test_sensor_suite_equals_the_three_nodes(truth, per_message):
     assert list(last.published) == [len(singles[t]) for t in last.topics]
 
 
-def test_truth_with_another_dt_plant_is_refused(truth, caplog):
-    """A truth message whose dt_plant differs from the node's is logged and not sampled."""
+def test_truth_with_another_dt_plant_or_malformed_is_refused(truth):
+    """A truth message whose dt_plant differs from the node's, or whose arrays do not hold n
+    rows, is logged and not sampled."""
     from balloon_common import topics
     from balloon_sensors.nodes import ImuNode
 
@@ -312,6 +313,10 @@ def test_truth_with_another_dt_plant_is_refused(truth, caplog):
         node._on_truth(_truth_msg([0, 1, 2], truth))
         assert node.n_states == 0 and node._published[topics.IMU] == 0
         node.dt_plant = DT_PLANT
+        bad = _truth_msg([0, 1, 2], truth)
+        bad.omega_p = list(bad.omega_p)[:-1]  # a malformed message is logged and not sampled
+        node._on_truth(bad)
+        assert node.n_states == 0
         node._on_truth(_truth_msg([0, 1, 2], truth))
         assert node.n_states == 3 and node._published[topics.IMU] == 3
     finally:
