@@ -125,7 +125,7 @@ def main() -> int:
     peak = max(peak, mb)
     res = json.loads(js.read_text())
     row(
-        f"SIL lock-step real-time factor (7 processes + recorder, {sil_dur} s)",
+        f"SIL lock-step real-time factor (5 node processes incl. recorder, {sil_dur} s)",
         res["rtf"],
         "x real time",
         " ".join(cmd[1:]),
