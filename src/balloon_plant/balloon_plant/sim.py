@@ -312,11 +312,15 @@ def _integrate_record(
     Klin,
     V0,
     ebuoy,
+    flag_from,
 ):
-    """nsteps plant steps of nsub substeps; row k = [t, x (2 nq), _truth_vec] after step k."""
+    """nsteps plant steps of nsub substeps; row k = [t, x (2 nq), _truth_vec] after step k.
+    ``flags`` are zeroed before step ``flag_from`` (they count that step and the later ones)."""
     width = 1 + 2 * nq + nq + 24
     rec = np.empty((nsteps, width))
     for k in range(nsteps):
+        if k == flag_from:
+            flags[:] = 0
         x, t = _integrate(
             x,
             t,
@@ -573,11 +577,15 @@ class Plant:
 
     step = advance  # contract name: step(u, dt) -> x
 
-    def advance_record(self, u, dt: float) -> TruthBatch:
+    def advance_record(self, u, dt: float, flags_last_step: bool = False) -> TruthBatch:
         """Like :meth:`advance`, and return the truth after every plant step (dt_plant).
 
         One numba call for the whole interval: use it for 100 Hz truth/IMU sampling at the
         20 Hz control rate (``advance_record(u, 0.05)`` gives 5 rows).
+        ``flags_last_step``: :meth:`actuator_state`'s limit flags cover the last plant step
+        only, as after step-by-step :meth:`advance` calls of ``dt_plant`` (default: the whole
+        call, as one ``advance(u, dt)``); the state is the same either way (the flags are
+        outputs of the integration, never inputs).
         """
         u = np.asarray(u, dtype=float).reshape(2)
         nsub = self.params.n_substeps
@@ -612,6 +620,7 @@ class Plant:
             self._Klin,
             self._V0,
             self._ebuoy,
+            nsteps - 1 if flags_last_step else 0,
         )
         n = self.nq
         o = 1 + 2 * n

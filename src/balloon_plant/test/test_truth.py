@@ -40,3 +40,38 @@ def test_angular_velocity_from_rotation_rate():
     tr = pl.truth()
     np.testing.assert_allclose(tr.q, b.q[-1])
     np.testing.assert_allclose(tr.specific_force_P, b.specific_force_P[-1], rtol=1e-12)
+
+
+def _limit_hitting_plant():
+    pl = Plant(PlantParams(), damper=True)
+    pl.reset()
+    pl.advance([0.0, 0.0], 1.0)
+    return pl
+
+
+def test_advance_record_flags_last_step_is_split_calls_bit_for_bit():
+    """One call with flags_last_step = the (n-1)-step call then the 1-step call (the runner's
+    former pair): same rows, state, time and actuator state (limit flags of the last step)."""
+    a, b = _limit_hitting_plant(), _limit_hitting_plant()
+    seen = set()
+    for u in ([4.0, -4.0], [4.0, -4.0], [-4.0, 4.0], [0.3, 0.1], [0.0, 0.0]):
+        ra = a.advance_record(u, 0.05, flags_last_step=True)
+        rb = [b.advance_record(u, 0.04), b.advance_record(u, 0.01)]
+        for f in ("t", "q", "qd", "qdd", "C_PI", "omega_P", "specific_force_P", "encoder"):
+            assert np.array_equal(getattr(ra, f), np.concatenate([getattr(r, f) for r in rb]))
+        assert np.array_equal(a.x, b.x) and a.t == b.t
+        sa, sb = a.actuator_state(), b.actuator_state()
+        for f in ("delta", "delta_dot", "accel", "rate_limited", "at_stop"):
+            assert np.array_equal(getattr(sa, f), getattr(sb, f))
+        seen.add(bool(sa.rate_limited.any()))
+    assert seen == {True, False}  # both kinds of flag state were compared
+
+
+def test_advance_record_default_flags_cover_the_whole_call():
+    """Default: the flags of advance_record(u, dt) are those of one advance(u, dt)."""
+    a, b = _limit_hitting_plant(), _limit_hitting_plant()
+    a.advance_record([4.0, -4.0], 0.05)
+    b.advance([4.0, -4.0], 0.05)
+    assert np.array_equal(a.x, b.x)
+    assert np.array_equal(a.actuator_state().rate_limited, b.actuator_state().rate_limited)
+    assert a.actuator_state().rate_limited.any()

@@ -437,10 +437,11 @@ def run(
     last_print = 0.0
     show = progress and sys.stderr.isatty()
     # truth rows of the steps not yet sampled: step j0 .. j0 + len - 1 (row = state at t_j)
-    tb = _Rows([_truth_row(plant.truth())])
+    tb = _truth_row(plant.truth())
     j0 = 0
+    enc_clock, st_clock = enc.clock, st.clock
     while True:
-        nrow = tb.n
+        nrow = tb.tilt.shape[0]
         # 2. sensors at each plant step of the interval, each sensor in time order; the
         #    attitude goes through the same quaternion round trip as /plant/state in SIL
         #    (bit-identical sensor outputs; only the star tracker reads it, the runner does not
@@ -450,12 +451,10 @@ def run(
         gyro_now = None  # (stamps, omega rows) of this tick's gyro samples, when direct
         if due:
             if len(due) == nrow:
-                blk = imu.sample_block(ts, tb.cat("omega_P"), tb.cat("specific_force_P"))
+                blk = imu.sample_block(ts, tb.omega_P, tb.specific_force_P)
             else:
                 blk = imu.sample_block(
-                    [ts[i] for i in due],
-                    tb.cat("omega_P")[due],
-                    tb.cat("specific_force_P")[due],
+                    [ts[i] for i in due], tb.omega_P[due], tb.specific_force_P[due]
                 )
             b_ta, b_seq, b_st = blk.t_available.tolist(), blk.seq.tolist(), blk.stamp.tolist()
             if (
@@ -475,11 +474,13 @@ def run(
                         n_imu_push += 1
                         heapq.heappush(imu_line, (b_ta[i], b_seq[i], n_imu_push, b_st[i], b_w[i]))
         for i in range(nrow):
-            if enc.due(ts[i]):
-                lines["encoder"].push(enc.sample(ts[i], tb.at("encoder", i)))
-            if st.due(ts[i]):
-                C_PI = c_pi_from_quat(np.array(rotation_to_quaternion(tb.at("C_PI", i)), float))
-                lines["star"].push(st.sample(ts[i], C_PI))
+            # SampleClock.due is False before its next slot (within TIME_TOL_S): not called then
+            ti = ts[i]
+            if ti >= enc_clock.next_due - TIME_TOL_S and enc.due(ti):
+                lines["encoder"].push(enc.sample(ti, tb.encoder[i]))
+            if ti >= st_clock.next_due - TIME_TOL_S and st.due(ti):
+                C_PI = c_pi_from_quat(np.array(rotation_to_quaternion(tb.C_PI[i]), float))
+                lines["star"].push(st.sample(ti, C_PI))
         j = j0 + nrow - 1
         t = ts[-1]
         if j % n_ctrl == 0:
@@ -495,7 +496,7 @@ def run(
                 gyro_now = ([m[3] for m in imus], [m[4] for m in imus])
             encs, stars = lines["encoder"].pop_ready(t), lines["star"].pop_ready(t)
             if perfect:
-                est_core.add_truth(t, tb.last("q"), tb.last("qd"))
+                est_core.add_truth(t, tb.q[-1], tb.qd[-1])
             else:
                 _feed_block(est_core, gyro_now, encs, stars, t, act, gyro_var)
             gyro_now = None
@@ -505,10 +506,10 @@ def run(
             u = cmd.u
             status, rel = arbiter.update(t, est, cmd.mode, cmd.reason)
             tick_cost.append(time.perf_counter() - c0)
-            tilt_true, rate_true = tb.last("tilt"), tb.last("tilt_rate")
+            tilt_true, rate_true = tb.tilt[-1], tb.tilt_rate[-1]
             if rel is not None and release is None:
                 release, release_truth = rel, _TruthAt(float(tilt_true), float(rate_true))
-            q = tb.last("q").tolist()
+            q = tb.q[-1].tolist()
             rows.append(
                 (
                     t,
@@ -551,13 +552,11 @@ def run(
                 break
         if j >= n_steps:
             break
-        # 5. the plant steps to the next control tick (or the end), command held; the last step
-        #    of an interval alone, so that actuator_state() flags that step (as step-by-step
+        # 5. the plant steps to the next control tick (or the end), command held, in one call;
+        #    actuator_state() flags the last step of the interval only (as step-by-step
         #    advance() does)
         m = min(n_ctrl - j % n_ctrl, n_steps - j)
-        parts = [plant.advance_record(u, (m - 1) * dtp)] if m > 1 else []
-        parts.append(plant.advance_record(u, dtp))
-        tb = _Rows(parts)
+        tb = plant.advance_record(u, m * dtp, flags_last_step=True)
         j0 = j + 1
     if show:
         sys.stderr.write("\n")
@@ -619,31 +618,6 @@ class _TruthAt(NamedTuple):
 
     tilt: float
     tilt_rate: float
-
-
-class _Rows:
-    """Truth rows of consecutive plant steps, as the TruthBatch(es) of consecutive
-    advance_record calls (concatenated only where a field is needed for all rows)."""
-
-    def __init__(self, parts) -> None:
-        self.parts = parts
-        self.sizes = [p.tilt.shape[0] for p in parts]
-        self.n = sum(self.sizes)
-
-    def cat(self, field: str) -> np.ndarray:
-        if len(self.parts) == 1:
-            return getattr(self.parts[0], field)
-        return np.concatenate([getattr(p, field) for p in self.parts])
-
-    def at(self, field: str, i: int):
-        for p, m in zip(self.parts, self.sizes, strict=True):
-            if i < m:
-                return getattr(p, field)[i]
-            i -= m
-        raise IndexError(i)
-
-    def last(self, field: str):
-        return getattr(self.parts[-1], field)[-1]
 
 
 def _truth_row(tr) -> SimpleNamespace:
