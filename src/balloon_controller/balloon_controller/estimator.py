@@ -329,24 +329,37 @@ class _Step:
     P: dict[str, np.ndarray] | None = None
 
 
-_GYRO_PROGRAMS: dict[tuple[int, ...], tuple[np.ndarray, ...]] = {}
+_GYRO_PROGRAMS: dict[tuple, tuple[np.ndarray, ...]] = {}
+
+#: the operation codes (kf_kernels) per axis of an encoder reading and an actuator state
+_ENC_ACT_CODES = (
+    AxisFilter.KINDS.index("encoder"),
+    AxisFilter.KINDS.index("act_pos"),
+    AxisFilter.KINDS.index("act_vel"),
+)
 
 
-def _gyro_program(n_pred: tuple[int, ...]) -> tuple[np.ndarray, ...]:
+def _gyro_program(n_pred: tuple[int, ...], n_extra: int = 0) -> tuple[np.ndarray, ...]:
     """(code, snap, predict positions, update positions) of the program of
     :meth:`Estimator.add_gyro_block`: per sample its predicts (a snapshot after each but the
-    last, which the update's posterior replaces), the gyro update (code 0), a snapshot."""
-    prog = _GYRO_PROGRAMS.get(n_pred)
+    last, which the update's posterior replaces), the gyro update (code 0), a snapshot.
+    ``n_extra`` (3 or 2: encoder, act_pos, act_vel or the last two, one snapshot after them):
+    the same updates of :meth:`Estimator.feed_block` after the samples."""
+    key = (n_pred, n_extra)
+    prog = _GYRO_PROGRAMS.get(key)
     if prog is None:
         code: list[int] = []
         snap: list[bool] = []
         for k in n_pred:
             code += [PREDICT] * k + [0]
             snap += [q < k - 1 for q in range(k)] + [True]
+        if n_extra:
+            code += list(_ENC_ACT_CODES[3 - n_extra :])
+            snap += [False] * (n_extra - 1) + [True]
         c = np.array(code, dtype=np.int64)
         prog = (c, np.array(snap, dtype=np.bool_), np.nonzero(c < 0)[0], np.nonzero(c >= 0)[0])
         if len(_GYRO_PROGRAMS) < 256:
-            _GYRO_PROGRAMS[n_pred] = prog
+            _GYRO_PROGRAMS[key] = prog
     return prog
 
 
@@ -503,21 +516,25 @@ class Estimator:
                 self.nis.append((self.t, ax, kind, nis))
         return out
 
-    def _encoder_test_scale(self, ax: str, r: float) -> float:
-        """S / (S + v_model) of an encoder reading (prior state): the innovation test covers
-        the stated model uncertainty (fdir.EncoderModelError); the filter update is unchanged."""
+    def _encoder_test_scale(
+        self, ax: str, r: float, x: np.ndarray | None = None, P: np.ndarray | None = None
+    ) -> float:
+        """S / (S + v_model) of an encoder reading (prior state: the filter's, or ``x``, ``P``):
+        the innovation test covers the stated model uncertainty (fdir.EncoderModelError); the
+        filter update is unchanged."""
         fa = self.f[ax]
+        if x is None or P is None:
+            x, P = fa.x, fa.P
         ix, val, ab = self._enc_ix[ax]
         if ab is not None:
             # h = +-1 at two states: every product is exact, so val @ P[ix] @ val in scalars
             # (two-term sums) gives the same float as the matrix products
             i, j, vi, vj = ab
-            P = fa.P
             s = (vi * P.item(i, i) + vj * P.item(j, i)) * vi
             s = float(s + (vi * P.item(i, j) + vj * P.item(j, j)) * vj) + r
         else:
-            s = float(val @ fa.P[ix] @ val) + r
-        v = self._enc_model[ax].variance(self.t, fa.x)
+            s = float(val @ P[ix] @ val) + r
+        v = self._enc_model[ax].variance(self.t, x)
         return s / (s + v) if math.isfinite(v) else 0.0
 
     def _future(self, sensor: str, t: float) -> bool:
@@ -656,15 +673,48 @@ class Estimator:
         compiled program per axis. ``var``: None, one (3,) row for all samples, or (n, 3).
         A block with anything :meth:`add_gyro` would reject, or with a stamp that is not ahead
         of the filter clock, is fed sample by sample."""
+        plan = self._gyro_plan(t, omega_P, var)
+        if plan is None:
+            return
+        if plan is False:
+            self._gyro_per_sample(t, omega_P, var)
+            return
+        code, sn, zp, rp, zr, rr = self._gyro_program_arrays(plan)
+        fp, fr = self.f["pitch"], self.f["roll"]
+        if self._pair is not None:
+            fp.x, fp.P, Xp, Pp, nis_p, fr.x, fr.P, Xr, Pr, nis_r = kf_program_pair(
+                fp.x, fp.P, fr.x, fr.P, *self._pair, code, zp, rp, sn, code, zr, rr, sn
+            )
+        else:
+            Xp, Pp, nis_p = fp.run(code, zp, rp, sn)
+            Xr, Pr, nis_r = fr.run(code, zr, rr, sn)
+        self._gyro_commit(plan, Xp, Pp, nis_p, Xr, Pr, nis_r)
+
+    def _gyro_per_sample(self, t, omega_P, var) -> None:
+        """:meth:`add_gyro` for each sample of a block (the fallback of the block paths)."""
+        ts = np.asarray(t, float).ravel().tolist()
+        w = np.asarray(omega_P, float)
+        vl = None if var is None else np.asarray(var, float).tolist()
+        per_row = vl is not None and isinstance(vl[0], list)
+        for i, ti in enumerate(ts):
+            v = None if vl is None else np.asarray(vl[i] if per_row else vl, float)
+            self.add_gyro(ti, w[i], var=v)
+
+    def _gyro_plan(self, t, omega_P, var):
+        """The filter-clock plan of a gyro block: None (no samples), False (a sample that
+        :meth:`add_gyro` would reject or that is not ahead of the filter clock: feed them one
+        by one) or (stamps, omega rows, variance rows (x, y), predicts per sample, filter clock
+        after the block)."""
         ts = np.asarray(t, float).ravel().tolist()
         w = np.asarray(omega_P, float)
         n = len(ts)
         if n == 0:
-            return
+            return None
         wl = w.tolist()
         vl = None if var is None else np.asarray(var, float).tolist()
         per_row = vl is not None and isinstance(vl[0], list)
-        slow = w.shape != (n, 3) or (per_row and len(vl) != n)
+        if w.shape != (n, 3) or (per_row and len(vl) != n):
+            return False
         gr = self.p.gyro_range
         isf = math.isfinite
         # a sample stamped after the delivering tick is refused by add_gyro (_future)
@@ -674,35 +724,22 @@ class Estimator:
         t_cur = self.t
         t_last = self.last["imu"]
         dt = self.dt
-        for i in range(n if not slow else 0):
+        for i in range(n):
             ti = ts[i]
             wx, wy, wz = wl[i]
             if not (isf(wx) and isf(wy) and isf(wz)) or max(abs(wx), abs(wy), abs(wz)) > gr:
-                slow = True
-            if slow or ti <= t_last + _EPS_T or not ti > t_cur - dt / 2 + _EPS_T or ti > t_future:
-                slow = True
-                break
+                return False
+            if ti <= t_last + _EPS_T or not ti > t_cur - dt / 2 + _EPS_T or ti > t_future:
+                return False
             k = 0
             while t_cur + dt <= ti + _EPS_T:
                 t_cur = round((t_cur + dt) / dt) * dt
                 k += 1
             n_pred.append(k)
             t_last = ti
-        if slow:
-            for i, ti in enumerate(ts):
-                v = None if vl is None else np.asarray(vl[i] if per_row else vl, float)
-                self.add_gyro(ti, w[i], var=v)
-            return
         r0 = self.p.gyro_noise**2
-        # per axis: the command in force for the predicts, the gyro axis and variance for the
-        # updates (pitch: payload y, roll: payload x)
-        up, ur = self.u[_AXIS_ACT["pitch"]], self.u[_AXIS_ACT["roll"]]
         rx: list[float] = []
         ry: list[float] = []
-        zp: list[float] = []
-        zr: list[float] = []
-        rp: list[float] = []
-        rr: list[float] = []
         for i in range(n):
             vx = vy = r0
             if vl is not None:
@@ -712,6 +749,21 @@ class Estimator:
                     vx = vy = r0
             rx.append(vx)
             ry.append(vy)
+        return ts, wl, rx, ry, n_pred, t_cur
+
+    def _gyro_program_arrays(self, plan, extra_p=(), extra_r=()):
+        """(code, snap, z pitch, r pitch, z roll, r roll) of a gyro block's program: per sample
+        its predicts (command in force), the gyro update (pitch: payload y, roll: payload x);
+        ``extra_p`` / ``extra_r``: (z, r) of the encoder (optional), act_pos and act_vel
+        updates appended per axis (:func:`_gyro_program`, one snapshot after them)."""
+        ts, wl, rx, ry, n_pred, _ = plan
+        n = len(ts)
+        up, ur = self.u[_AXIS_ACT["pitch"]], self.u[_AXIS_ACT["roll"]]
+        zp: list[float] = []
+        zr: list[float] = []
+        rp: list[float] = []
+        rr: list[float] = []
+        for i in range(n):
             k = n_pred[i]
             if k:
                 zp += [up] * k
@@ -720,33 +772,27 @@ class Estimator:
                 rr += [0.0] * k
             zp.append(wl[i][1])
             zr.append(wl[i][0])
-            rp.append(vy)
-            rr.append(vx)
-        code, sn, _, i_upd = _gyro_program(tuple(n_pred))
-        fp, fr = self.f["pitch"], self.f["roll"]
-        if self._pair is not None:
-            fp.x, fp.P, Xp, Pp, nis_p, fr.x, fr.P, Xr, Pr, nis_r = kf_program_pair(
-                fp.x,
-                fp.P,
-                fr.x,
-                fr.P,
-                *self._pair,
-                code,
-                np.array(zp),
-                np.array(rp),
-                sn,
-                code,
-                np.array(zr),
-                np.array(rr),
-                sn,
-            )
-        else:
-            Xp, Pp, nis_p = fp.run(code, np.array(zp), np.array(rp), sn)
-            Xr, Pr, nis_r = fr.run(code, np.array(zr), np.array(rr), sn)
-        # the history: one _Step per predicted step, each sample's measurements on its step
+            rp.append(ry[i])
+            rr.append(rx[i])
+        code, sn, _, _ = _gyro_program(tuple(n_pred), len(extra_p))
+        for z, r in extra_p:
+            zp.append(z)
+            rp.append(r)
+        for z, r in extra_r:
+            zr.append(z)
+            rr.append(r)
+        return code, sn, np.array(zp), np.array(rp), np.array(zr), np.array(rr)
+
+    def _gyro_commit(self, plan, Xp, Pp, nis_p, Xr, Pr, nis_r) -> None:
+        """The history of a gyro block run as a program: one _Step per predicted step, each
+        sample's measurements on its step, snapshots ``Xp[i]`` ... in program order."""
+        ts, wl, rx, ry, n_pred, _ = plan
+        n = len(ts)
         hist = self.hist
         u = self.u
+        dt = self.dt
         js = 0
+        i_upd = None
         for i in range(n):
             k = n_pred[i]
             for _ in range(k - 1):  # a gap: the predicted prior is that step's posterior
@@ -774,6 +820,8 @@ class Estimator:
                 st.meas.extend(meas)
                 st.x, st.P = xs, Ps
             if self.record_nis:
+                if i_upd is None:
+                    i_upd = _gyro_program(tuple(n_pred))[3]
                 iu = int(i_upd[i])
                 self.nis.append((self.t, "pitch", "gyro", float(nis_p[iu])))
                 self.nis.append((self.t, "roll", "gyro", float(nis_r[iu])))
@@ -843,12 +891,14 @@ class Estimator:
         self.last["encoder"] = t
         return True
 
-    def _stuck(self, a: np.ndarray, r: float) -> bool:
-        """Stuck-encoder check (module doc): True when this reading is to be rejected."""
-        pay = (
-            float(self.f["roll"].x[self.f["roll"].i_pay]),
-            float(self.f["pitch"].x[self.f["pitch"].i_pay]),
-        )  # about payload x, y
+    def _stuck(self, a: np.ndarray, r: float, pay: tuple[float, float] | None = None) -> bool:
+        """Stuck-encoder check (module doc): True when this reading is to be rejected.
+        ``pay``: the payload angles (about x, y) of the prior; default the filter's."""
+        if pay is None:
+            pay = (
+                float(self.f["roll"].x[self.f["roll"].i_pay]),
+                float(self.f["pitch"].x[self.f["pitch"].i_pay]),
+            )  # about payload x, y
         val = (float(a[0]), float(a[1]))
         if self._enc_last is not None and val == self._enc_last:
             self._enc_same += 1
@@ -884,6 +934,123 @@ class Estimator:
             j = _AXIS_ACT[ax]
             meas += [(ax, "act_pos", float(d[j]), rp), (ax, "act_vel", float(v[j]), rv)]
         self._fuse(t, meas)
+        self.last["actuator"] = t
+        return True
+
+    def feed_block(
+        self,
+        t: float,
+        gyro_t,
+        gyro_w,
+        gyro_var,
+        encoders: list,
+        stars: list,
+        delta: np.ndarray,
+        delta_dot: np.ndarray,
+    ) -> None:
+        """One control tick's deliveries, bit for bit as ``now = t``, :meth:`add_gyro_block`
+        of the gyro samples (stamps ``gyro_t`` in order, rows ``gyro_w``, variances
+        ``gyro_var``), then :func:`feed_canonical` of the encoder readings and star frames
+        (its tuples) and the actuator state at t. A tick without star frames, with at most one
+        encoder reading, everything accepted by the input checks and stamped at the filter's
+        step after the gyro samples, runs as ONE compiled program per axis (the gyro samples,
+        the encoder and actuator updates: the same kernels in the same order); the encoder's
+        stuck tracker, robust test scale and innovation monitor then read that program's prior
+        snapshot and NIS. Anything else goes the separate ways."""
+        self.now = t
+        if not (
+            not stars
+            and len(encoders) <= 1
+            and self._pair is not None
+            and self._feed_fused(t, gyro_t, gyro_w, gyro_var, encoders, delta, delta_dot)
+        ):
+            self.add_gyro_block(gyro_t, gyro_w, gyro_var)
+            feed_canonical(self, [], encoders, stars, t, delta, delta_dot)
+
+    def _feed_fused(self, t, gyro_t, gyro_w, gyro_var, encoders, delta, delta_dot) -> bool:
+        """The one-program path of :meth:`feed_block`; False (nothing done) when it does not
+        apply."""
+        plan = self._gyro_plan(gyro_t, gyro_w, gyro_var)
+        if not plan:
+            return False
+        t_cur = plan[5]  # the filter clock after the gyro samples
+        p = self.p
+        dt = self.dt
+        isf = math.isfinite
+        t_future = t + p.max_future_stamp_s + _EPS_T
+
+        def at_step(ts: float) -> bool:  # _fuse: no predict, no replay; not in the future
+            return ts > t_cur - dt / 2 + _EPS_T and t_cur + dt > ts + _EPS_T and ts <= t_future
+
+        # the checks of add_encoder / add_actuator (any reject: the separate ways)
+        enc = None
+        if encoders:
+            stamp, angle, valid, var = encoders[0]
+            a = np.asarray(angle, float)
+            if not valid or a.ndim != 1 or a.shape[0] < 2:
+                return False
+            a0, a1 = a[:2].tolist()
+            if not (isf(a0) and isf(a1)) or max(abs(a0), abs(a1)) > 2 * p.angle_range:
+                return False
+            r = var if var is not None else p.encoder_sigma**2
+            # _stuck: a reading unlike the last one restarts the count, so it is never
+            # rejected (with encoder_stuck_samples >= 2)
+            if not at_step(stamp) or (a0, a1) == self._enc_last or p.encoder_stuck_samples < 2:
+                return False
+            enc = (stamp, a, r, a0, a1)
+        d = np.asarray(delta, float)
+        v = np.asarray(delta_dot, float)
+        if d.shape != (2,) or v.shape != (2,) or not at_step(t):
+            return False
+        d0, d1 = d.tolist()
+        v0, v1 = v.tolist()
+        if not (isf(d0) and isf(d1) and isf(v0) and isf(v1)):
+            return False
+        if max(abs(d0), abs(d1)) > 1.0 or max(abs(v0), abs(v1)) > 1.0:
+            return False
+        rp, rv = p.actuator_sigma_pos**2, p.actuator_sigma_vel**2
+        ex_p = [(d0, rp), (v0, rv)]
+        ex_r = [(d1, rp), (v1, rv)]
+        if enc is not None:
+            ex_p.insert(0, (enc[4], enc[2]))  # pitch: encoder about payload y
+            ex_r.insert(0, (enc[3], enc[2]))
+        code, sn, zp, rpp, zr, rrr = self._gyro_program_arrays(plan, ex_p, ex_r)
+        fp, fr = self.f["pitch"], self.f["roll"]
+        fp.x, fp.P, Xp, Pp, nis_p, fr.x, fr.P, Xr, Pr, nis_r = kf_program_pair(
+            fp.x, fp.P, fr.x, fr.P, *self._pair, code, zp, rpp, sn, code, zr, rrr, sn
+        )
+        self._gyro_commit(plan, Xp, Pp, nis_p, Xr, Pr, nis_r)
+        step = self.hist[-1]
+        if enc is not None:
+            stamp, a, r, a0, a1 = enc
+            ie = len(code) - len(ex_p)  # the encoder update's position in the program
+            # prior = the posterior of the last gyro sample (snapshot -2)
+            self._stuck(a, r, pay=(float(Xr[-2][fr.i_pay]), float(Xp[-2][fp.i_pay])))
+            for ax, X, Pm, nis, z in (
+                ("pitch", Xp[-2], Pp[-2], float(nis_p[ie]), a1),
+                ("roll", Xr[-2], Pr[-2], float(nis_r[ie]), a0),
+            ):
+                scale = self._encoder_test_scale(ax, r, X, Pm)
+                step.meas.append((ax, "encoder", z, r))
+                self._monitor(ax, "encoder", nis * scale)  # no events (only star raises them)
+                if self.record_nis:
+                    self.nis.append((self.t, ax, "encoder", nis))
+            self.last["encoder"] = stamp
+        na = len(code) - 2
+        step.meas.extend(
+            [
+                ("pitch", "act_pos", d0, rp),
+                ("pitch", "act_vel", v0, rv),
+                ("roll", "act_pos", d1, rp),
+                ("roll", "act_vel", v1, rv),
+            ]
+        )
+        if self.record_nis:
+            for ax, nis in (("pitch", nis_p), ("roll", nis_r)):
+                self.nis.append((self.t, ax, "act_pos", float(nis[na])))
+                self.nis.append((self.t, ax, "act_vel", float(nis[na + 1])))
+        step.x = {"pitch": Xp[-1], "roll": Xr[-1]}
+        step.P = {"pitch": Pp[-1], "roll": Pr[-1]}
         self.last["actuator"] = t
         return True
 

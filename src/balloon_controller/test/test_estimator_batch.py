@@ -15,7 +15,7 @@ import pytest
 from conftest import reduced_models
 from test_estimator import _simulate
 
-from balloon_controller.estimator import Estimator
+from balloon_controller.estimator import Estimator, feed_canonical
 from balloon_controller.kf_kernels import PREDICT
 from balloon_controller.params import load_config
 
@@ -217,3 +217,112 @@ def test_compiled_update_equals_numpy_expressions():
         ref = _joseph_numpy(x, Pm, idx, val, z, r)
         assert np.array_equal(got[0], ref[0]) and np.array_equal(got[1], ref[1])
         assert got[2] == ref[2]
+
+
+def _star_tuple(t_st, t_av, seq, ang):
+    from scipy.spatial.transform import Rotation
+
+    q = Rotation.from_euler("ZYX", [0.0, float(ang[1]), float(ang[0])]).as_quat()  # q_IP xyzw
+    return (t_st, t_av, seq, q, np.diag([P.star_sigma**2] * 3).ravel(), True)
+
+
+def _tick_inputs(damper, gyro_var):
+    """The simulated events of test_estimator._simulate grouped into control ticks (what the
+    runner delivers at each tick) with anomalies on the encoder, actuator and gyro inputs."""
+    est = Estimator(reduced_models(damper), P)
+    events, _ = _simulate(est, 30.0, np.random.default_rng(5))
+    ticks, cur = [], {"gyro": [], "enc": [], "star": [], "act": None}
+    for t_av, kind, t_st, z in events:
+        if kind == "gyro":
+            cur["gyro"].append((t_st, np.array(z, float)))
+        elif kind == "encoder":
+            cur["enc"].append((t_st, np.array(z, float), True, P.encoder_sigma**2))
+        elif kind == "star":
+            cur["star"].append(_star_tuple(t_st, t_av, len(ticks), z))
+        elif kind == "actuator":
+            cur["act"] = (np.array(z[0], float), np.array(z[1], float))
+        else:
+            ticks.append([t_st, cur, np.array(z, float)])
+            cur = {"gyro": [], "enc": [], "star": [], "act": None}
+    n_stuck = P.encoder_stuck_samples
+    dt = est.dt
+    for i, (t, c, _u) in enumerate(ticks):
+        enc = c["enc"]
+        if i % 3 == 1 and enc:
+            enc[0] = (*enc[0][:3], None)  # variance not given: the default
+        if i == 40:
+            enc[0][1][1] = np.nan  # rejected: NaN
+        elif i == 41:
+            enc[0] = (enc[0][0], ticks[i - 1][1]["enc"][0][1].copy(), True, enc[0][3])
+        elif i == 42:
+            enc[0][1][0] = 1.0  # out of range
+        elif i == 43:
+            enc[0] = (*enc[0][:2], False, enc[0][3])  # flagged invalid
+        elif i == 50:
+            enc.insert(0, (t - dt, enc[0][1] + 1e-6, True, P.encoder_sigma**2))  # two readings
+        elif i == 55:
+            enc[0] = (t - dt, *enc[0][1:])  # one step late: fused by replay
+        elif i == 60:
+            c["act"][0][0] = np.nan
+        elif i == 61:
+            c["act"][1][1] = 1.5  # out of range
+        elif i == 70:
+            enc[0] = (t + 1.0, *enc[0][1:])  # stamped in the future
+        elif i == 80:
+            enc.clear()  # no reading at this tick
+        elif i == 90:
+            c["gyro"][2] = (c["gyro"][2][0], np.array([np.nan, 0.0, 0.0]))
+        elif i == 95:
+            del c["gyro"][1:3]  # a gap: the block predicts through it
+        elif 100 <= i < 100 + n_stuck + 10:  # frozen reading: the stuck fault
+            enc[0] = (enc[0][0], ticks[100][1]["enc"][0][1].copy(), True, enc[0][3])
+        elif 200 <= i < 240:
+            enc[0][1][0] += 200 * P.encoder_sigma  # roll encoder offset: the NIS alarm
+    return ticks, gyro_var
+
+
+@pytest.mark.parametrize("damper", [False, True], ids=["no_damper", "damper"])
+@pytest.mark.parametrize("gyro_var", ["row", None], ids=["var_row", "var_none"])
+def test_feed_block_equals_feed_canonical(damper, gyro_var):
+    """Estimator.feed_block (the runner: one compiled program per tick without star frames)
+    = feed_canonical with one add_gyro per sample (the controller node), bit for bit: state,
+    history, NIS, faults, rejects, with rejected, missing, repeated, late and future encoder
+    readings, bad actuator states, a NaN gyro sample, a gyro gap, a stuck encoder and an
+    encoder innovation alarm."""
+    ticks, _ = _tick_inputs(damper, gyro_var)
+    var = np.full(3, P.gyro_noise**2) if gyro_var == "row" else None
+    models = reduced_models(damper)
+    node, block = Estimator(models, P), Estimator(models, P)
+    node.record_nis = block.record_nis = True
+    used = []
+    fused = block._feed_fused
+
+    def spy(*a):
+        used.append(fused(*a))
+        return used[-1]
+
+    block._feed_fused = spy
+    for t, c, u in ticks:
+        d, v = c["act"]
+        imus = [(ts, k, w, var) for k, (ts, w) in enumerate(c["gyro"])]
+        feed_canonical(node, imus, list(c["enc"]), list(c["star"]), t, d, v)
+        node.set_command(t, u)
+        block.feed_block(
+            t,
+            [g[0] for g in c["gyro"]],
+            np.array([g[1] for g in c["gyro"]]),
+            var,
+            list(c["enc"]),
+            list(c["star"]),
+            d,
+            v,
+        )
+        block.set_command(t, u)
+        _assert_same(_state(node), _state(block))
+    # every kind of input was seen and both ways were taken
+    assert used.count(True) > 300 and used.count(False) >= 8
+    reasons = [r for _, _, r in block.fault_log]
+    assert any("encoder stuck" in r for r in reasons)
+    assert any("encoder innovation" in r for r in reasons)
+    assert block.n_rejected["encoder"] >= 4 and block.n_rejected["actuator"] >= 2
+    assert block.n_rejected["imu"] == 1 and block.n_replays > 50

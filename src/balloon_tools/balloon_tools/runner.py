@@ -639,15 +639,11 @@ def _feed_block(est, gyro, encs, stars, t, act, gyro_var) -> None:
     :func:`balloon_controller.estimator.feed_canonical` (shared with the controller node): the
     gyro samples ``(stamps, omega rows)``, already sorted by (stamp, seq), as one
     :meth:`Estimator.add_gyro_block` (bit-identical to one ``add_gyro`` per sample),
-    then encoder, star tracker and actuator state. Only what the ROS messages carry is used
+    then encoder, star tracker and actuator state (:meth:`Estimator.feed_block`: one compiled
+    program for a tick without star frames). Only what the ROS messages carry is used
     (e.g. no gyro saturation flag: sensor_msgs/Imu has none)."""
-    from balloon_controller.estimator import feed_canonical
-
-    est.now = t  # the delivering tick, as feed_canonical sets it (future-stamp check)
-    if len(gyro[0]):
-        est.add_gyro_block(gyro[0], gyro[1], gyro_var)
     encl, starl = feed_tuples(encs, stars)
-    feed_canonical(est, [], encl, starl, t, act.delta, act.delta_dot)
+    est.feed_block(t, gyro[0], gyro[1], gyro_var, encl, starl, act.delta, act.delta_dot)
 
 
 def feed_tuples(encs, stars) -> tuple[list, list]:
