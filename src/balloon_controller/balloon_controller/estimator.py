@@ -339,13 +339,13 @@ _ENC_ACT_CODES = (
 )
 
 
-def _gyro_program(n_pred: tuple[int, ...], n_extra: int = 0) -> tuple[np.ndarray, ...]:
+def _gyro_program(n_pred: tuple[int, ...], extra: tuple[int, ...] = ()) -> tuple[np.ndarray, ...]:
     """(code, snap, predict positions, update positions) of the program of
     :meth:`Estimator.add_gyro_block`: per sample its predicts (a snapshot after each but the
     last, which the update's posterior replaces), the gyro update (code 0), a snapshot.
-    ``n_extra`` (3 or 2: encoder, act_pos, act_vel or the last two, one snapshot after them):
-    the same updates of :meth:`Estimator.feed_block` after the samples."""
-    key = (n_pred, n_extra)
+    ``extra``: the codes of the updates of :meth:`Estimator.feed_block` after the samples
+    (encoder and/or act_pos, act_vel), one snapshot after them."""
+    key = (n_pred, extra)
     prog = _GYRO_PROGRAMS.get(key)
     if prog is None:
         code: list[int] = []
@@ -353,9 +353,9 @@ def _gyro_program(n_pred: tuple[int, ...], n_extra: int = 0) -> tuple[np.ndarray
         for k in n_pred:
             code += [PREDICT] * k + [0]
             snap += [q < k - 1 for q in range(k)] + [True]
-        if n_extra:
-            code += list(_ENC_ACT_CODES[3 - n_extra :])
-            snap += [False] * (n_extra - 1) + [True]
+        if extra:
+            code += list(extra)
+            snap += [False] * (len(extra) - 1) + [True]
         c = np.array(code, dtype=np.int64)
         prog = (c, np.array(snap, dtype=np.bool_), np.nonzero(c < 0)[0], np.nonzero(c >= 0)[0])
         if len(_GYRO_PROGRAMS) < 256:
@@ -751,11 +751,11 @@ class Estimator:
             ry.append(vy)
         return ts, wl, rx, ry, n_pred, t_cur
 
-    def _gyro_program_arrays(self, plan, extra_p=(), extra_r=()):
+    def _gyro_program_arrays(self, plan, extra=(), extra_p=(), extra_r=()):
         """(code, snap, z pitch, r pitch, z roll, r roll) of a gyro block's program: per sample
         its predicts (command in force), the gyro update (pitch: payload y, roll: payload x);
-        ``extra_p`` / ``extra_r``: (z, r) of the encoder (optional), act_pos and act_vel
-        updates appended per axis (:func:`_gyro_program`, one snapshot after them)."""
+        ``extra``: the codes of updates appended on both axes (:func:`_gyro_program`, one
+        snapshot after them), ``extra_p`` / ``extra_r`` their (z, r) per axis."""
         ts, wl, rx, ry, n_pred, _ = plan
         n = len(ts)
         up, ur = self.u[_AXIS_ACT["pitch"]], self.u[_AXIS_ACT["roll"]]
@@ -774,7 +774,7 @@ class Estimator:
             zr.append(wl[i][0])
             rp.append(ry[i])
             rr.append(rx[i])
-        code, sn, _, _ = _gyro_program(tuple(n_pred), len(extra_p))
+        code, sn, _, _ = _gyro_program(tuple(n_pred), tuple(extra))
         for z, r in extra_p:
             zp.append(z)
             rp.append(r)
@@ -959,17 +959,17 @@ class Estimator:
         snapshot and NIS. Anything else goes the separate ways."""
         self.now = t
         if not (
-            not stars
-            and len(encoders) <= 1
+            len(encoders) <= 1
             and self._pair is not None
-            and self._feed_fused(t, gyro_t, gyro_w, gyro_var, encoders, delta, delta_dot)
+            and self._feed_fused(t, gyro_t, gyro_w, gyro_var, encoders, stars, delta, delta_dot)
         ):
             self.add_gyro_block(gyro_t, gyro_w, gyro_var)
             feed_canonical(self, [], encoders, stars, t, delta, delta_dot)
 
-    def _feed_fused(self, t, gyro_t, gyro_w, gyro_var, encoders, delta, delta_dot) -> bool:
+    def _feed_fused(self, t, gyro_t, gyro_w, gyro_var, encoders, stars, delta, delta_dot) -> bool:
         """The one-program path of :meth:`feed_block`; False (nothing done) when it does not
-        apply."""
+        apply. With star frames: the gyro samples and the encoder reading in one program, then
+        the frames and the actuator state the separate ways (feed_canonical's order)."""
         plan = self._gyro_plan(gyro_t, gyro_w, gyro_var)
         if not plan:
             return False
@@ -998,6 +998,12 @@ class Estimator:
             if not at_step(stamp) or (a0, a1) == self._enc_last or p.encoder_stuck_samples < 2:
                 return False
             enc = (stamp, a, r, a0, a1)
+        if stars:
+            if enc is None:
+                return False
+            return self._feed_fused_run(
+                plan, enc, _ENC_ACT_CODES[:1], [(a1, r)], [(a0, r)], t, stars, delta, delta_dot
+            )
         d = np.asarray(delta, float)
         v = np.asarray(delta_dot, float)
         if d.shape != (2,) or v.shape != (2,) or not at_step(t):
@@ -1014,7 +1020,18 @@ class Estimator:
         if enc is not None:
             ex_p.insert(0, (enc[4], enc[2]))  # pitch: encoder about payload y
             ex_r.insert(0, (enc[3], enc[2]))
-        code, sn, zp, rpp, zr, rrr = self._gyro_program_arrays(plan, ex_p, ex_r)
+        extra = _ENC_ACT_CODES if enc is not None else _ENC_ACT_CODES[1:]
+        act = (d0, d1, v0, v1, rp, rv)
+        return self._feed_fused_run(plan, enc, extra, ex_p, ex_r, t, (), delta, delta_dot, act)
+
+    def _feed_fused_run(
+        self, plan, enc, extra, ex_p, ex_r, t, stars, delta, delta_dot, act=None
+    ) -> bool:
+        """Run the program of :meth:`_feed_fused` and do its bookkeeping. ``stars``: frames
+        fed after the encoder, then the actuator state (``delta``, ``delta_dot``) by
+        :meth:`add_actuator`; no frames: the actuator updates were in the program, ``act`` =
+        (d0, d1, v0, v1, rp, rv) their values."""
+        code, sn, zp, rpp, zr, rrr = self._gyro_program_arrays(plan, extra, ex_p, ex_r)
         fp, fr = self.f["pitch"], self.f["roll"]
         fp.x, fp.P, Xp, Pp, nis_p, fr.x, fr.P, Xr, Pr, nis_r = kf_program_pair(
             fp.x, fp.P, fr.x, fr.P, *self._pair, code, zp, rpp, sn, code, zr, rrr, sn
@@ -1036,6 +1053,14 @@ class Estimator:
                 if self.record_nis:
                     self.nis.append((self.t, ax, "encoder", nis))
             self.last["encoder"] = stamp
+        if stars:
+            step.x = {"pitch": Xp[-1], "roll": Xr[-1]}
+            step.P = {"pitch": Pp[-1], "roll": Pr[-1]}
+            for stamp, _pub, _seq, q, cov, valid in sorted(stars, key=lambda m: (m[1], m[2])):
+                self.add_star(stamp, quaternion_xyzw=q, cov=cov, valid=valid)
+            self.add_actuator(t, delta, delta_dot)
+            return True
+        d0, d1, v0, v1, rp, rv = act
         na = len(code) - 2
         step.meas.extend(
             [

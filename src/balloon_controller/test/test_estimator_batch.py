@@ -284,7 +284,8 @@ def _tick_inputs(damper, gyro_var):
 @pytest.mark.parametrize("damper", [False, True], ids=["no_damper", "damper"])
 @pytest.mark.parametrize("gyro_var", ["row", None], ids=["var_row", "var_none"])
 def test_feed_block_equals_feed_canonical(damper, gyro_var):
-    """Estimator.feed_block (the runner: one compiled program per tick without star frames)
+    """Estimator.feed_block (the runner: one compiled program per tick; with star frames the
+    gyro samples and the encoder, then the frames and the actuator the separate ways)
     = feed_canonical with one add_gyro per sample (the controller node), bit for bit: state,
     history, NIS, faults, rejects, with rejected, missing, repeated, late and future encoder
     readings, bad actuator states, a NaN gyro sample, a gyro gap, a stuck encoder and an
@@ -298,8 +299,8 @@ def test_feed_block_equals_feed_canonical(damper, gyro_var):
     fused = block._feed_fused
 
     def spy(*a):
-        used.append(fused(*a))
-        return used[-1]
+        used.append((fused(*a), bool(a[5])))  # (taken, with star frames)
+        return used[-1][0]
 
     block._feed_fused = spy
     for t, c, u in ticks:
@@ -320,7 +321,8 @@ def test_feed_block_equals_feed_canonical(damper, gyro_var):
         block.set_command(t, u)
         _assert_same(_state(node), _state(block))
     # every kind of input was seen and both ways were taken
-    assert used.count(True) > 300 and used.count(False) >= 8
+    assert used.count((True, False)) > 300 and used.count((True, True)) > 50
+    assert used.count((False, False)) + used.count((False, True)) >= 8
     reasons = [r for _, _, r in block.fault_log]
     assert any("encoder stuck" in r for r in reasons)
     assert any("encoder innovation" in r for r in reasons)

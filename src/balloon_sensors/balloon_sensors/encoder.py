@@ -70,6 +70,31 @@ class RotaryEncoder:
         """True when a reading is due at ``t`` (consumes the slot; call once per plant step)."""
         return self.clock.due(t)
 
+    def _sample_plain(self, t: float, seq: int, theta: np.ndarray, th: list) -> EncoderMeasurement:
+        """:meth:`sample` without faults and read noise, finite angles: the scalar path below
+        with the no-fault steps (no names, no dropout, stamp t) and the zero noise folded in
+        (``x + 0.0`` is ``x`` for finite x; tested bit for bit against the general path)."""
+        n, res, z0 = self.counts_per_rev, self.resolution, self._zero_list
+        c = [(round((th[i] + 0.0) / res + 0.0) + z0[i]) % n for i in range(2)]
+        counts = np.array(c, dtype=np.int64)
+        angle = np.array([((c[i] - z0[i] + n // 2) % n - n // 2) * res for i in range(2)])
+        counts.flags.writeable = False
+        angle.flags.writeable = False
+        return EncoderMeasurement(
+            stamp=t,
+            t_available=round_up_to_grid(
+                t + self.config.latency_s, self.config.availability_grid_s
+            ),
+            seq=seq,
+            angle=angle,
+            counts=counts,
+            counts_per_rev=n,
+            resolution=res,
+            variance=self._variance,
+            valid=True,
+            diag=Diagnostics((), {"angle": frozen_array(theta)}),
+        )
+
     def counts_to_angle(self, counts: np.ndarray) -> np.ndarray:
         """Decode raw counts to angles [rad] in ``[-pi, pi)``."""
         n = self.counts_per_rev
@@ -84,6 +109,10 @@ class RotaryEncoder:
         theta = np.asarray(angles, dtype=float)
         seq = self._seq
         self._seq += 1
+        if self._plain and self.config.noise_std_counts <= 0.0 and theta.shape == (2,):
+            th = theta.tolist()
+            if math.isfinite(th[0]) and math.isfinite(th[1]):
+                return self._sample_plain(t, seq, theta, th)
         noise = (
             self.config.noise_std_counts * self._rng.standard_normal(2)
             if self.config.noise_std_counts > 0.0

@@ -421,6 +421,7 @@ class Imu:
         omega_P: np.ndarray,
         f_P: np.ndarray,
         C_PI: np.ndarray | None = None,
+        accel: bool = True,
     ) -> ImuBlock:
         """Samples at the times ``t`` (n,) (each due, in order), ``omega_P`` and ``f_P`` (n, 3),
         ``C_PI`` (n, 3, 3): the same numbers as :meth:`sample` called at each time in turn
@@ -428,7 +429,10 @@ class Imu:
         of one message object per sample. ``C_PI`` None: the magnetometer is not sampled (its
         filter, noise and fault state stay where they are; do not mix with :meth:`sample`
         calls that expect its stream then), which is what a gyro-only consumer (the in-process
-        runner: the flight software reads no magnetometer) needs.
+        runner: the flight software reads no magnetometer) needs. ``accel`` False (honoured
+        without a fault schedule only): the accelerometers are not sampled either (their own
+        generators and state stay where they are; the block's accelerometer fields are NaN /
+        False); the gyro stream is unchanged (its generators are its own).
         """
         ts = [float(v) for v in np.asarray(t, dtype=float).ravel()]
         n = len(ts)
@@ -440,7 +444,11 @@ class Imu:
         if not self.faults.faults:
             # no fault: measure_block is the vectorised measure_one (same arithmetic)
             gyro, gyro_bias, gyro_sat = self.gyro.measure_block(omega)
-            accel, accel_bias, accel_sat = self.accel.measure_block(f)
+            if accel:
+                acc, accel_bias, accel_sat = self.accel.measure_block(f)
+            else:
+                acc = accel_bias = np.full((n, 3), np.nan)
+                accel_sat = np.zeros(n, dtype=bool)
             blk = ImuBlock(
                 t=np.array(ts),
                 stamp=np.array(ts),
@@ -448,7 +456,7 @@ class Imu:
                 seq=seq,
                 valid=np.ones(n, dtype=bool),
                 angular_velocity=gyro,
-                linear_acceleration=accel,
+                linear_acceleration=acc,
                 gyro_bias=gyro_bias,
                 accel_bias=accel_bias,
                 gyro_saturated=gyro_sat,

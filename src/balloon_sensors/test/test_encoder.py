@@ -82,3 +82,9 @@ def test_scalar_path_equals_numpy_path(noise):
         a, b = fast.sample(0.05 * i, th), ref.sample(0.05 * i, th)
         assert np.array_equal(a.counts, b.counts) and np.array_equal(a.angle, b.angle), i
         assert a.counts.dtype == b.counts.dtype and a.angle.dtype == b.angle.dtype
+        # every other field too (noise 0: the scalar path without the fault steps)
+        for f in ("stamp", "t_available", "seq", "counts_per_rev", "resolution", "valid"):
+            assert getattr(a, f) == getattr(b, f), f
+        assert np.array_equal(a.variance, b.variance) and a.diag.faults == b.diag.faults
+        assert np.array_equal(a.diag.truth["angle"], b.diag.truth["angle"])
+        assert not (a.angle.flags.writeable or a.counts.flags.writeable)

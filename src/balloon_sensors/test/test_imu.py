@@ -241,3 +241,28 @@ def test_sample_block_without_attitude_leaves_the_gyro_stream_unchanged():
         ]
     )
     assert np.array_equal(got, ref)
+
+
+def test_sample_block_without_accel_leaves_the_gyro_stream_unchanged():
+    """accel=False (the runner: the flight software reads no accelerometer) skips the
+    accelerometers only: gyro values, biases, saturation, stamps = the full per-sample path."""
+    rng = np.random.default_rng(2)
+    omega = rng.normal(0.0, 0.01, (500, 3))
+    omega[::37] *= 5000.0  # some saturated samples
+    f = np.tile([0.0, 0.0, G0], (500, 1))
+    a, b = Imu(), Imu()
+    ref = [a.sample(0.01 * k, omega[k], f[k], np.eye(3))[0] for k in range(500)]
+    blks = [
+        b.sample_block(0.01 * np.arange(k, k + 5), omega[k : k + 5], f[k : k + 5], accel=False)
+        for k in range(0, 500, 5)
+    ]
+    for name, field in (("angular_velocity", None), ("gyro_saturated", None)):
+        got = np.concatenate([getattr(x, name) for x in blks])
+        assert np.array_equal(got, np.array([getattr(m, field or name) for m in ref]))
+    got = np.concatenate([x.gyro_bias for x in blks])
+    assert np.array_equal(got, np.array([m.diag.truth["gyro_bias"] for m in ref]))
+    for name in ("stamp", "t_available", "seq"):
+        got = np.concatenate([getattr(x, name) for x in blks])
+        assert np.array_equal(got, np.array([getattr(m, name) for m in ref]))
+    assert np.concatenate([x.gyro_saturated for x in blks]).any()
+    assert np.isnan(np.concatenate([x.linear_acceleration for x in blks])).all()

@@ -450,11 +450,12 @@ def run(
         due = [i for i in range(nrow) if imu.due(ts[i])]
         gyro_now = None  # (stamps, omega rows) of this tick's gyro samples, when direct
         if due:
+            # the flight software reads the gyros only: no accelerometer (nor magnetometer)
             if len(due) == nrow:
-                blk = imu.sample_block(ts, tb.omega_P, tb.specific_force_P)
+                blk = imu.sample_block(ts, tb.omega_P, tb.specific_force_P, accel=False)
             else:
                 blk = imu.sample_block(
-                    [ts[i] for i in due], tb.omega_P[due], tb.specific_force_P[due]
+                    [ts[i] for i in due], tb.omega_P[due], tb.specific_force_P[due], accel=False
                 )
             b_ta, b_seq, b_st = blk.t_available.tolist(), blk.seq.tolist(), blk.stamp.tolist()
             if (
