@@ -320,7 +320,7 @@ _AXIS_ANGLE = {"pitch": 1, "roll": 0}  # index into (phi, theta)
 _AXIS_ACT = {"pitch": 0, "roll": 1}
 
 
-@dataclass
+@dataclass(slots=True)
 class _Step:
     t: float
     u: tuple[float, float]  # command in force on [t, t + dt)
@@ -435,6 +435,7 @@ class Estimator:
                 ab = (int(idx[0]), int(idx[1]), float(val[0]), float(val[1]))
             self._enc_ix[ax] = (np.ix_(idx, idx), val, ab)
         self.now: float | None = None  # tick time (feed_canonical): later stamps are refused
+        self._limits: dict[str, float] | None = None  # health(): input age limits
 
     # ------------------------------------------------------------------ bookkeeping
     def _snap_x(self) -> dict[str, np.ndarray]:
@@ -1083,12 +1084,14 @@ class Estimator:
     def health(self, t: float) -> tuple[bool, str, dict[str, float]]:
         p = self.p
         ages = {k: t - v for k, v in self.last.items()}
-        limits = {
-            "imu": p.imu_timeout_s,
-            "encoder": p.encoder_timeout_s,
-            "actuator": p.actuator_timeout_s,
-            "star": p.star_timeout_periods * p.star_period_s,
-        }
+        limits = self._limits
+        if limits is None:
+            limits = self._limits = {
+                "imu": p.imu_timeout_s,
+                "encoder": p.encoder_timeout_s,
+                "actuator": p.actuator_timeout_s,
+                "star": p.star_timeout_periods * p.star_period_s,
+            }
         reasons = []
         for k, lim in limits.items():
             if not ages[k] <= lim:
@@ -1098,16 +1101,17 @@ class Estimator:
                     f"{k} stale ({age} > {lim:.2f} s)" + (f"; last reject: {why}" if why else "")
                 )
         for ax in self.axes:
-            P = self.f[ax].P
-            if not all_finite(P) or not all_finite(self.f[ax].x):
+            fa = self.f[ax]
+            if not all_finite(fa.P) or not all_finite(fa.x):
                 reasons.append(f"{ax} filter diverged (NaN)")
-            b = float(self.f[ax].x[self.f[ax].i_bias])
+            b = fa.x.item(fa.i_bias)
             if abs(b) > p.gyro_bias_max:
                 reasons.append(
                     f"{ax} gyro bias estimate {b:.2e} rad/s beyond gyro_bias_max "
                     f"{p.gyro_bias_max:.1e}: gyro out of family"
                 )
-        reasons += list(self.faults.values())
+        if self.faults:
+            reasons += list(self.faults.values())
         return (not reasons), "; ".join(reasons), ages
 
     def estimate(self, t: float) -> Estimate:
@@ -1116,25 +1120,28 @@ class Estimator:
         P = {}
         bias = {}
         names = {}
+        steps = round((t - self.t) / self.dt)
         for ax, fa in self.f.items():
             xa, Pa = fa.x, fa.P
-            steps = round((t - self.t) / self.dt)
             for _ in range(max(0, steps)):
                 xa = fa.F @ xa + fa.Gam[:, 0] * self.u[_AXIS_ACT[ax]]
                 Pa = fa.F @ Pa @ fa.F.T + fa.Qd
             n = fa.n - 1
-            x[ax], P[ax], bias[ax] = xa[:n].copy(), Pa[:n, :n].copy(), float(xa[n])
+            x[ax], P[ax], bias[ax] = xa[:n].copy(), Pa[:n, :n].copy(), xa.item(n)
             names[ax] = fa.rm.state_names
         fr, fp = self.f["roll"], self.f["pitch"]
+        xr, xp, Pr, Pp = x["roll"], x["pitch"], P["roll"], P["pitch"]
+        ir, ip, irr, ipr = fr.i_pay, fp.i_pay, fr.i_pay_rate, fp.i_pay_rate
+        # Python floats of the same values (hypot / sqrt / max give the same results)
         tilt = tilt_from_axes(
-            x["roll"][fr.i_pay],
-            x["pitch"][fp.i_pay],
-            math.sqrt(max(P["roll"][fr.i_pay, fr.i_pay], 0)),
-            math.sqrt(max(P["pitch"][fp.i_pay, fp.i_pay], 0)),
-            x["roll"][fr.i_pay_rate],
-            x["pitch"][fp.i_pay_rate],
-            math.sqrt(max(P["roll"][fr.i_pay_rate, fr.i_pay_rate], 0)),
-            math.sqrt(max(P["pitch"][fp.i_pay_rate, fp.i_pay_rate], 0)),
+            xr.item(ir),
+            xp.item(ip),
+            math.sqrt(max(Pr.item(ir, ir), 0)),
+            math.sqrt(max(Pp.item(ip, ip), 0)),
+            xr.item(irr),
+            xp.item(ipr),
+            math.sqrt(max(Pr.item(irr, irr), 0)),
+            math.sqrt(max(Pp.item(ipr, ipr), 0)),
         )
         ok, reason, ages = self.health(t)
         return Estimate(

@@ -415,6 +415,23 @@ class Imu:
             ),
         )
 
+    def sample_gyro_block(self, t, omega_P: np.ndarray):
+        """Gyro samples at the times ``t`` (n,) (each due, in order) without a fault schedule:
+        (stamps, t_available, seq (lists), angular_velocity (n, 3)), the same numbers as
+        :meth:`sample_block` with ``C_PI`` None and ``accel`` False (bit for bit: the same
+        gyro call, stamps and sequence numbers; tested), without building the block. None
+        (nothing sampled) when a fault schedule is set: use :meth:`sample_block` then."""
+        if self.faults.faults:
+            return None
+        ts = [float(v) for v in np.asarray(t, dtype=float).ravel()]
+        n = len(ts)
+        omega = np.array(omega_P, dtype=float).reshape(n, 3)
+        seq = list(range(self._seq, self._seq + n))
+        self._seq += n
+        lat, grid = self.config.latency_s, self.config.availability_grid_s
+        gyro = self.gyro.measure_block(omega)[0]
+        return ts, [round_up_to_grid(x + lat, grid) for x in ts], seq, gyro
+
     def sample_block(
         self,
         t: np.ndarray,
@@ -446,8 +463,11 @@ class Imu:
             gyro, gyro_bias, gyro_sat = self.gyro.measure_block(omega)
             if accel:
                 acc, accel_bias, accel_sat = self.accel.measure_block(f)
-            else:
-                acc = accel_bias = np.full((n, 3), np.nan)
+            else:  # read-only NaN rows, one per block size
+                acc = _NAN_ROWS.get(n)
+                if acc is None:
+                    acc = _NAN_ROWS.setdefault(n, _ro(np.full((n, 3), np.nan)))
+                accel_bias = acc
                 accel_sat = np.zeros(n, dtype=bool)
             blk = ImuBlock(
                 t=np.array(ts),
@@ -523,6 +543,9 @@ class ImuBlock:
     linear_acceleration_covariance: np.ndarray
     magnetic_field: np.ndarray | None = None
     mag_valid: np.ndarray | None = None
+
+
+_NAN_ROWS: dict[int, np.ndarray] = {}  # sample_block(accel=False): the accelerometer fields
 
 
 def _ro(a: np.ndarray) -> np.ndarray:

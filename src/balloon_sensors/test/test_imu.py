@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -266,3 +267,23 @@ def test_sample_block_without_accel_leaves_the_gyro_stream_unchanged():
         assert np.array_equal(got, np.array([getattr(m, name) for m in ref]))
     assert np.concatenate([x.gyro_saturated for x in blks]).any()
     assert np.isnan(np.concatenate([x.linear_acceleration for x in blks])).all()
+
+
+def test_sample_gyro_block_equals_sample_block():
+    """sample_gyro_block (the runner, no IMU fault) = sample_block(accel=False) without
+    attitude, bit for bit (gyro values, stamps, availability, seq); None with a fault schedule."""
+    rng = np.random.default_rng(4)
+    omega = rng.normal(0.0, 0.01, (600, 3))
+    omega[::41] *= 5000.0  # some saturated samples
+    f = np.tile([0.0, 0.0, G0], (600, 1))
+    cfg = dataclasses.replace(ImuConfig(), latency_s=0.0123)
+    a, b = Imu(cfg), Imu(cfg)
+    for k, m in ((0, 5), (5, 1), (6, 7), (13, 587)):
+        ts = 0.01 * np.arange(k, k + m)
+        ref = a.sample_block(ts, omega[k : k + m], f[k : k + m], accel=False)
+        st, ta, seq, gyro = b.sample_gyro_block(ts, omega[k : k + m])
+        assert np.array_equal(gyro, ref.angular_velocity)
+        assert st == ref.stamp.tolist() and ta == ref.t_available.tolist()
+        assert seq == ref.seq.tolist() and ref.valid.all()
+    assert ta[0] > st[0]  # the latency was applied
+    assert Imu(ImuConfig(faults=_BLOCK_FAULTS)).sample_gyro_block([0.0], omega[:1]) is None

@@ -450,26 +450,33 @@ def run(
         due = [i for i in range(nrow) if imu.due(ts[i])]
         gyro_now = None  # (stamps, omega rows) of this tick's gyro samples, when direct
         if due:
-            # the flight software reads the gyros only: no accelerometer (nor magnetometer)
-            if len(due) == nrow:
-                blk = imu.sample_block(ts, tb.omega_P, tb.specific_force_P, accel=False)
+            # the flight software reads the gyros only: no accelerometer (nor magnetometer);
+            # without IMU faults the gyro rows alone (Imu.sample_gyro_block)
+            all_due = len(due) == nrow
+            ts_due = ts if all_due else [ts[i] for i in due]
+            w_due = tb.omega_P if all_due else tb.omega_P[due]
+            gb = imu.sample_gyro_block(ts_due, w_due)
+            if gb is not None:
+                b_st, b_ta, b_seq, b_gyro = gb
+                b_all_ok = True
             else:
-                blk = imu.sample_block(
-                    [ts[i] for i in due], tb.omega_P[due], tb.specific_force_P[due], accel=False
-                )
-            b_ta, b_seq, b_st = blk.t_available.tolist(), blk.seq.tolist(), blk.stamp.tolist()
+                f_due = tb.specific_force_P if all_due else tb.specific_force_P[due]
+                blk = imu.sample_block(ts_due, w_due, f_due, accel=False)
+                b_ta, b_seq, b_st = blk.t_available.tolist(), blk.seq.tolist(), blk.stamp.tolist()
+                b_gyro, b_all_ok = blk.angular_velocity, bool(blk.valid.all())
             if (
                 (j0 + nrow - 1) % n_ctrl == 0
                 and not imu_line
-                and blk.valid.all()
+                and b_all_ok
                 and max(b_ta) <= ts[-1] + TIME_TOL_S
                 and all(b_st[i] < b_st[i + 1] for i in range(len(b_st) - 1))
             ):
                 # all of them delivered at this interval's tick, nothing else queued, stamps in
                 # order: what the delay line would give, without it
-                gyro_now = (b_st, blk.angular_velocity)
+                gyro_now = (b_st, b_gyro)
             else:
-                b_w, b_ok = blk.angular_velocity.tolist(), blk.valid.tolist()
+                b_w = b_gyro.tolist()
+                b_ok = [True] * len(due) if gb is not None else blk.valid.tolist()
                 for i in range(len(due)):
                     if b_ok[i]:
                         n_imu_push += 1
@@ -533,8 +540,8 @@ def run(
                     status.tilt_rate_margin,
                     status.next_window_eta,
                     *cmd.limited,
-                    float(act.rate_limited.any()),
-                    float(act.at_stop.any()),
+                    1.0 if any(act.rate_limited.tolist()) else 0.0,  # = float(.any())
+                    1.0 if any(act.at_stop.tolist()) else 0.0,
                     float(est.valid),
                 )
             )
