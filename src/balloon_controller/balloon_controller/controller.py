@@ -165,10 +165,11 @@ class Controller:
         act_ok = bool(all_finite(d_meas) and all_finite(v_meas))
         if not act_ok and self.mode == MODE_CONTROL:
             self._set_mode(t, MODE_SAFE, "safe mode: actuator state NaN")
-        u = np.zeros(2)
-        u_lqr = np.full(2, np.nan)
-        target = np.full(2, np.nan)
-        limited = np.zeros(2, bool)
+        # per actuator j (Python lists, arrays in the Command: the same values)
+        u = [0.0, 0.0]
+        u_lqr = [math.nan, math.nan]
+        target = [math.nan, math.nan]
+        limited = [False, False]
         for ax, G in self.G.items():
             j = _AXIS_ACT[ax]
             d = float(d_meas[j]) if act_ok else 0.0
@@ -197,10 +198,10 @@ class Controller:
             limited[j] = lim
         return Command(
             t=t,
-            u=u,
-            u_lqr=u_lqr,
-            delta_target=target,
-            limited=limited,
+            u=np.array(u),
+            u_lqr=np.array(u_lqr),
+            delta_target=np.array(target),
+            limited=np.array(limited, dtype=bool),
             mode=self.mode,
             reason=self.reason,
             perfect_measurement=bool(est.perfect_measurement),

@@ -716,8 +716,11 @@ class Estimator:
         per_row = vl is not None and isinstance(vl[0], list)
         if w.shape != (n, 3) or (per_row and len(vl) != n):
             return False
-        gr = self.p.gyro_range
         isf = math.isfinite
+        # add_gyro's value checks on every sample (NaN/inf, |w| beyond gyro_range)
+        flat = w.ravel().tolist()
+        if not all(map(isf, flat)) or max(map(abs, flat)) > self.p.gyro_range:
+            return False
         # a sample stamped after the delivering tick is refused by add_gyro (_future)
         t_future = math.inf if self.now is None else self.now + self.p.max_future_stamp_s + _EPS_T
         # the filter clock as add_gyro -> _fuse -> _advance_to would move it
@@ -727,9 +730,6 @@ class Estimator:
         dt = self.dt
         for i in range(n):
             ti = ts[i]
-            wx, wy, wz = wl[i]
-            if not (isf(wx) and isf(wy) and isf(wz)) or max(abs(wx), abs(wy), abs(wz)) > gr:
-                return False
             if ti <= t_last + _EPS_T or not ti > t_cur - dt / 2 + _EPS_T or ti > t_future:
                 return False
             k = 0
@@ -741,7 +741,7 @@ class Estimator:
         r0 = self.p.gyro_noise**2
         rx: list[float] = []
         ry: list[float] = []
-        for i in range(n):
+        for i in range(n if per_row else 1):
             vx = vy = r0
             if vl is not None:
                 vv = vl[i] if per_row else vl
@@ -750,6 +750,8 @@ class Estimator:
                     vx = vy = r0
             rx.append(vx)
             ry.append(vy)
+        if not per_row:  # one variance row (or none) for every sample
+            rx, ry = rx * n, ry * n
         return ts, wl, rx, ry, n_pred, t_cur
 
     def _gyro_program_arrays(self, plan, extra=(), extra_p=(), extra_r=()):

@@ -282,7 +282,7 @@ def _tick_inputs(damper, gyro_var):
 
 
 @pytest.mark.parametrize("damper", [False, True], ids=["no_damper", "damper"])
-@pytest.mark.parametrize("gyro_var", ["row", None], ids=["var_row", "var_none"])
+@pytest.mark.parametrize("gyro_var", ["row", None, "rows"], ids=["var_row", "var_none", "rows"])
 def test_feed_block_equals_feed_canonical(damper, gyro_var):
     """Estimator.feed_block (the runner: one compiled program per tick; with star frames the
     gyro samples and the encoder, then the frames and the actuator the separate ways)
@@ -303,9 +303,17 @@ def test_feed_block_equals_feed_canonical(damper, gyro_var):
         return used[-1][0]
 
     block._feed_fused = spy
-    for t, c, u in ticks:
+    for i, (t, c, u) in enumerate(ticks):
         d, v = c["act"]
-        imus = [(ts, k, w, var) for k, (ts, w) in enumerate(c["gyro"])]
+        if gyro_var == "rows":  # one variance row per sample, some invalid (the default then)
+            var = np.full((len(c["gyro"]), 3), P.gyro_noise**2) * (1.0 + 0.1 * (i % 4))
+            if i % 7 == 3:
+                var[0, 1] = 0.0
+            if i % 11 == 5:
+                var[-1, 0] = np.nan
+        imus = [
+            (ts, k, w, var if gyro_var != "rows" else var[k]) for k, (ts, w) in enumerate(c["gyro"])
+        ]
         feed_canonical(node, imus, list(c["enc"]), list(c["star"]), t, d, v)
         node.set_command(t, u)
         block.feed_block(
