@@ -578,20 +578,14 @@ class Estimator:
             if self._pair is not None:
                 fp, fr = self.f["pitch"], self.f["roll"]
                 fp.x, fp.P, Xp, Pp, _, fr.x, fr.P, Xr, Pr, _ = kf_program_pair(
-                    fp.x,
-                    fp.P,
-                    fr.x,
-                    fr.P,
-                    *self._pair,
-                    *self._replay_program("pitch", steps[k:]),
-                    *self._replay_program("roll", steps[k:]),
+                    fp.x, fp.P, fr.x, fr.P, *self._pair, *self._replay_programs(steps[k:])
                 )
-                out = {"pitch": (Xp, Pp), "roll": (Xr, Pr)}
             else:
-                out = {ax: self._replay_axis(ax, steps[k:]) for ax in self.axes}
-            for i, s in enumerate(later):
-                s.x = {ax: out[ax][0][i] for ax in self.axes}
-                s.P = {ax: out[ax][1][i] for ax in self.axes}
+                (Xp, Pp), (Xr, Pr) = (self._replay_axis(ax, steps[k:]) for ax in self.axes)
+            # the snapshot rows (views) of every later step, in step order
+            for s, xp, xr, pp, pr in zip(later, Xp, Xr, Pp, Pr, strict=True):
+                s.x = {"pitch": xp, "roll": xr}
+                s.P = {"pitch": pp, "roll": pr}
         self.t = save_t
         return True
 
@@ -600,6 +594,55 @@ class Estimator:
         state (= the posterior of ``steps[0]``), see :meth:`_replay_program`."""
         Xs, Ps, _ = self.f[ax].run(*self._replay_program(ax, steps))
         return Xs, Ps
+
+    def _replay_programs(self, steps: list[_Step]) -> tuple[np.ndarray, ...]:
+        """:meth:`_replay_program` of pitch then roll (code, z, r, snap of each), built in one
+        pass over the steps (the same programs)."""
+        cp = self.f["pitch"].code
+        cr = self.f["roll"].code
+        jp, jr = _AXIS_ACT["pitch"], _AXIS_ACT["roll"]
+        code_p: list[int] = []
+        z_p: list[float] = []
+        r_p: list[float] = []
+        snap_p: list[bool] = []
+        code_r: list[int] = []
+        z_r: list[float] = []
+        r_r: list[float] = []
+        snap_r: list[bool] = []
+        for i in range(1, len(steps)):
+            u = steps[i - 1].u
+            code_p.append(PREDICT)
+            z_p.append(u[jp])
+            r_p.append(0.0)
+            snap_p.append(False)
+            code_r.append(PREDICT)
+            z_r.append(u[jr])
+            r_r.append(0.0)
+            snap_r.append(False)
+            for m_ax, kind, zz, rr in steps[i].meas:
+                if m_ax == "pitch":
+                    code_p.append(cp[kind])
+                    z_p.append(zz)
+                    r_p.append(rr)
+                    snap_p.append(False)
+                elif m_ax == "roll":
+                    code_r.append(cr[kind])
+                    z_r.append(zz)
+                    r_r.append(rr)
+                    snap_r.append(False)
+            snap_p[-1] = True
+            snap_r[-1] = True
+        i64, b_ = np.int64, np.bool_
+        return (
+            np.array(code_p, dtype=i64),
+            np.array(z_p, dtype=float),
+            np.array(r_p, dtype=float),
+            np.array(snap_p, dtype=b_),
+            np.array(code_r, dtype=i64),
+            np.array(z_r, dtype=float),
+            np.array(r_r, dtype=float),
+            np.array(snap_r, dtype=b_),
+        )
 
     def _replay_program(self, ax: str, steps: list[_Step]) -> tuple[np.ndarray, ...]:
         """(code, z, r, snap) re-running ``steps[1:]`` on axis ``ax``: per step the predict with

@@ -336,3 +336,19 @@ def test_feed_block_equals_feed_canonical(damper, gyro_var):
     assert any("encoder innovation" in r for r in reasons)
     assert block.n_rejected["encoder"] >= 4 and block.n_rejected["actuator"] >= 2
     assert block.n_rejected["imu"] == 1 and block.n_replays > 50
+
+
+def test_replay_programs_equal_the_per_axis_programs():
+    """_replay_programs (one pass, both axes: the replay of a delayed star frame) = the
+    per-axis _replay_program, array for array, over histories with every kind of measurement
+    and with bias-inflation events."""
+    est = Estimator(reduced_models(True), P)
+    _feed(est, _events(True, True), block=True)
+    steps = list(est.hist)
+    assert any(m[1] == "bias_inflate" for s in steps for m in s.meas) or est.n_replays > 50
+    for k0 in (0, len(steps) // 2, len(steps) - 2):
+        got = est._replay_programs(steps[k0:])
+        ref = (*est._replay_program("pitch", steps[k0:]), *est._replay_program("roll", steps[k0:]))
+        assert len(got) == len(ref) == 8
+        for a, b in zip(got, ref, strict=True):
+            assert a.dtype == b.dtype and np.array_equal(a, b)
