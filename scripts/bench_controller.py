@@ -7,7 +7,7 @@ thread_time (CPU of this thread: robust to preemption on a shared machine). Prin
 p90, p99, max overall and for the ticks that carry a delayed star-tracker frame (buffer-and-replay).
 Two feeds of the same inputs (same estimates, bit for bit): ``node`` = what the controller node
 runs (``feed_canonical``, one ``add_gyro`` per IMU sample; the figure that flies) and ``runner``
-= the in-process runner's ``add_gyro_block`` (one compiled program per tick).
+= the in-process runner's ``Estimator.feed_block`` (one compiled program per tick).
 
     python scripts/bench_controller.py [--duration 120] [--repeat 3] [--json]
 """
