@@ -415,12 +415,30 @@ class Imu:
             ),
         )
 
+    def sample_gyro_block(self, t, omega_P: np.ndarray):
+        """Gyro samples at the times ``t`` (n,) (each due, in order) without a fault schedule:
+        (stamps, t_available, seq (lists), angular_velocity (n, 3)), the same numbers as
+        :meth:`sample_block` with ``C_PI`` None and ``accel`` False (bit for bit: the same
+        gyro call, stamps and sequence numbers; tested), without building the block. None
+        (nothing sampled) when a fault schedule is set: use :meth:`sample_block` then."""
+        if self.faults.faults:
+            return None
+        ts = [float(v) for v in np.asarray(t, dtype=float).ravel()]
+        n = len(ts)
+        omega = np.array(omega_P, dtype=float).reshape(n, 3)
+        seq = list(range(self._seq, self._seq + n))
+        self._seq += n
+        lat, grid = self.config.latency_s, self.config.availability_grid_s
+        gyro = self.gyro.measure_block(omega)[0]
+        return ts, [round_up_to_grid(x + lat, grid) for x in ts], seq, gyro
+
     def sample_block(
         self,
         t: np.ndarray,
         omega_P: np.ndarray,
         f_P: np.ndarray,
         C_PI: np.ndarray | None = None,
+        accel: bool = True,
     ) -> ImuBlock:
         """Samples at the times ``t`` (n,) (each due, in order), ``omega_P`` and ``f_P`` (n, 3),
         ``C_PI`` (n, 3, 3): the same numbers as :meth:`sample` called at each time in turn
@@ -428,7 +446,10 @@ class Imu:
         of one message object per sample. ``C_PI`` None: the magnetometer is not sampled (its
         filter, noise and fault state stay where they are; do not mix with :meth:`sample`
         calls that expect its stream then), which is what a gyro-only consumer (the in-process
-        runner: the flight software reads no magnetometer) needs.
+        runner: the flight software reads no magnetometer) needs. ``accel`` False (honoured
+        without a fault schedule only): the accelerometers are not sampled either (their own
+        generators and state stay where they are; the block's accelerometer fields are NaN /
+        False); the gyro stream is unchanged (its generators are its own).
         """
         ts = [float(v) for v in np.asarray(t, dtype=float).ravel()]
         n = len(ts)
@@ -440,7 +461,14 @@ class Imu:
         if not self.faults.faults:
             # no fault: measure_block is the vectorised measure_one (same arithmetic)
             gyro, gyro_bias, gyro_sat = self.gyro.measure_block(omega)
-            accel, accel_bias, accel_sat = self.accel.measure_block(f)
+            if accel:
+                acc, accel_bias, accel_sat = self.accel.measure_block(f)
+            else:  # read-only NaN rows, one per block size
+                acc = _NAN_ROWS.get(n)
+                if acc is None:
+                    acc = _NAN_ROWS.setdefault(n, _ro(np.full((n, 3), np.nan)))
+                accel_bias = acc
+                accel_sat = np.zeros(n, dtype=bool)
             blk = ImuBlock(
                 t=np.array(ts),
                 stamp=np.array(ts),
@@ -448,7 +476,7 @@ class Imu:
                 seq=seq,
                 valid=np.ones(n, dtype=bool),
                 angular_velocity=gyro,
-                linear_acceleration=accel,
+                linear_acceleration=acc,
                 gyro_bias=gyro_bias,
                 accel_bias=accel_bias,
                 gyro_saturated=gyro_sat,
@@ -515,6 +543,9 @@ class ImuBlock:
     linear_acceleration_covariance: np.ndarray
     magnetic_field: np.ndarray | None = None
     mag_valid: np.ndarray | None = None
+
+
+_NAN_ROWS: dict[int, np.ndarray] = {}  # sample_block(accel=False): the accelerometer fields
 
 
 def _ro(a: np.ndarray) -> np.ndarray:

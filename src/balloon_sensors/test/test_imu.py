@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -241,3 +242,48 @@ def test_sample_block_without_attitude_leaves_the_gyro_stream_unchanged():
         ]
     )
     assert np.array_equal(got, ref)
+
+
+def test_sample_block_without_accel_leaves_the_gyro_stream_unchanged():
+    """accel=False (the runner: the flight software reads no accelerometer) skips the
+    accelerometers only: gyro values, biases, saturation, stamps = the full per-sample path."""
+    rng = np.random.default_rng(2)
+    omega = rng.normal(0.0, 0.01, (500, 3))
+    omega[::37] *= 5000.0  # some saturated samples
+    f = np.tile([0.0, 0.0, G0], (500, 1))
+    a, b = Imu(), Imu()
+    ref = [a.sample(0.01 * k, omega[k], f[k], np.eye(3))[0] for k in range(500)]
+    blks = [
+        b.sample_block(0.01 * np.arange(k, k + 5), omega[k : k + 5], f[k : k + 5], accel=False)
+        for k in range(0, 500, 5)
+    ]
+    for name, field in (("angular_velocity", None), ("gyro_saturated", None)):
+        got = np.concatenate([getattr(x, name) for x in blks])
+        assert np.array_equal(got, np.array([getattr(m, field or name) for m in ref]))
+    got = np.concatenate([x.gyro_bias for x in blks])
+    assert np.array_equal(got, np.array([m.diag.truth["gyro_bias"] for m in ref]))
+    for name in ("stamp", "t_available", "seq"):
+        got = np.concatenate([getattr(x, name) for x in blks])
+        assert np.array_equal(got, np.array([getattr(m, name) for m in ref]))
+    assert np.concatenate([x.gyro_saturated for x in blks]).any()
+    assert np.isnan(np.concatenate([x.linear_acceleration for x in blks])).all()
+
+
+def test_sample_gyro_block_equals_sample_block():
+    """sample_gyro_block (the runner, no IMU fault) = sample_block(accel=False) without
+    attitude, bit for bit (gyro values, stamps, availability, seq); None with a fault schedule."""
+    rng = np.random.default_rng(4)
+    omega = rng.normal(0.0, 0.01, (600, 3))
+    omega[::41] *= 5000.0  # some saturated samples
+    f = np.tile([0.0, 0.0, G0], (600, 1))
+    cfg = dataclasses.replace(ImuConfig(), latency_s=0.0123)
+    a, b = Imu(cfg), Imu(cfg)
+    for k, m in ((0, 5), (5, 1), (6, 7), (13, 587)):
+        ts = 0.01 * np.arange(k, k + m)
+        ref = a.sample_block(ts, omega[k : k + m], f[k : k + m], accel=False)
+        st, ta, seq, gyro = b.sample_gyro_block(ts, omega[k : k + m])
+        assert np.array_equal(gyro, ref.angular_velocity)
+        assert st == ref.stamp.tolist() and ta == ref.t_available.tolist()
+        assert seq == ref.seq.tolist() and ref.valid.all()
+    assert ta[0] > st[0]  # the latency was applied
+    assert Imu(ImuConfig(faults=_BLOCK_FAULTS)).sample_gyro_block([0.0], omega[:1]) is None
