@@ -164,6 +164,7 @@ class PlantNode(Node):
         self._st_first: int | None = None
         self._st: tuple[list[float], ...] = ([], [], [], [])
         self._staged: list[PlantState] = []  # lock-step: states of the period, not yet sent
+        self._tick_truth: _TruthRow | None = None  # lock-step: the tick's row of the batch
         self.u = np.zeros(2)
         self.commands: dict[int, np.ndarray] = {}
         self.history: OrderedDict[int, tuple] = OrderedDict()
@@ -284,6 +285,8 @@ class PlantNode(Node):
         /clock it had: a step's state is stamped by the clock of its own period)."""
         stamp = sec_to_stamp(self.step * self.params.dt_plant)
         tick = self.step % self.steps_per_tick == 0
+        if tr is None:
+            tr, self._tick_truth = self._tick_truth, None
         m = self._state(self.plant.truth() if tr is None else tr)
         if tick or self.cfg["realtime"]:
             self._publish_sensor_truth(stamp)
@@ -353,9 +356,10 @@ class PlantNode(Node):
         published (real time) or staged (lock-step); the caller publishes the tick's state
         with the tick's other topics (and the staged states).
 
-        Lock-step: the whole period in two compiled calls (all steps but the last, then the
-        last alone so that ``actuator_state()`` flags that step), exactly as the in-process
-        runner does, then the states in order; bit-identical to stepping with ``advance``.
+        Lock-step: the whole period in one compiled call (``actuator_state()`` flags the last
+        step, as step-by-step ``advance`` does), exactly as the in-process runner does; the
+        tick's truth is its last row (``_tick_truth``, what the next :meth:`publish_step`
+        publishes); bit-identical to stepping with ``advance``.
         Real time: step by step, each published when the wall clock reaches it."""
         n, dt = self.steps_per_tick, self.params.dt_plant
         if self.cfg["realtime"] or n == 1:
@@ -372,12 +376,12 @@ class PlantNode(Node):
                 if self.step % n:
                     self.publish_step()
             return
-        batch = self.plant.advance_record(self.u, (n - 1) * dt)
-        self.plant.advance(self.u, dt)
+        batch = self.plant.advance_record(self.u, n * dt, flags_last_step=True)
         for i in range(n - 1):
             self.step += 1
             self.stage_step(_TruthRow(batch, i))
         self.step += 1
+        self._tick_truth = _TruthRow(batch, n - 1)
 
     def wait_for_graph(self, executor) -> None:
         """Wait until every endpoint the first lock-step tick depends on is discovered.

@@ -1200,6 +1200,8 @@ def rerun(
             f"{float(sil_duration or rec['duration']):g}",
             "--out",
             str(sil_dir),
+            # a run stopped at its release (the campaign default) is reproduced stopped there
+            *(["--stop-on-release"] if spec.get("stop_on_release") else []),
         ]
         result["command"] = cmd
         if execute_sil:

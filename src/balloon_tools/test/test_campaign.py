@@ -306,6 +306,8 @@ def test_campaign_report_rerun_and_sil_command(tmp_path):
     assert cmd[0].endswith("scripts/sil.sh")
     assert cmd[cmd.index("--seed") + 1] == str(runs[0]["seed"])
     assert cmd[cmd.index("--duration") + 1] == "30"
+    # the campaign's runs ended at their release (default): so does the SIL rerun
+    assert runs[0]["stop_on_release"] is True and "--stop-on-release" in cmd
     assert res["warnings"] == []  # the scenario file loads back to exactly run 0's scenario
     doc = yaml.safe_load(Path(res["scenario_file"]).read_text())
     assert doc["initial"]["theta_P_deg"] == runs[0]["draws"]["initial.theta_P_deg"]
