@@ -508,6 +508,58 @@ def test_sensor_node_rejects_unknown_argument_and_bad_param_file(tmp_path, node,
     assert "Traceback" not in r.stderr
 
 
+# ----------------------------------------------------------------------------- timing faults, SIL
+@pytest.mark.parametrize(
+    ("key", "spec"),
+    [
+        ("star_tracker.faults", "kind=delay value=0.3"),  # late frames, fused by replay
+        ("encoder.faults", "kind=stamp_offset value=0.2"),  # future stamps, refused
+    ],
+    ids=["star_delay_0.3", "encoder_stamp_+0.2"],
+)
+def test_timing_fault_through_sil_equals_in_process(tmp_path, key, spec):
+    """A message-timing fault (docs/faults.md, "Timing faults": tested case by case in process)
+    through sil.sh, every node a process over DDS in lock-step: the commands, the controller's
+    modes and the release are the in-process run's, bit for bit; the release is not inside the
+    fault window [4, 8) s."""
+    import numpy as np
+
+    from balloon_tools.bag import read_bag
+    from balloon_tools.runner import run as run_inprocess
+
+    doc = yaml.safe_load(
+        (ROOT / "src/balloon_tools/balloon_tools/scenarios/faults/base.yaml").read_text()
+    )
+    doc["name"] = f"timing-{key.split('.')[0]}"
+    doc["sensors"] = {key: f"{spec} t_start=4 t_end=8"}
+    scn = tmp_path / "timing.yaml"
+    scn.write_text(yaml.safe_dump(doc, sort_keys=False))
+    run = tmp_path / "run"
+    log = tmp_path / "sil.log"
+    p = start_sil(run, "--scenario", str(scn), "--duration", "14", "--no-analysis", log=log)
+    rc = finish(p, 300)
+    assert rc == 0, log.read_text()[-3000:]
+    assert_no_orphans(run)
+    out = tmp_path / "inproc"
+    m = run_inprocess(str(scn), duration=14.0, seed=1, out=out)
+    ts = np.load(out / "timeseries.npz")
+    data = read_bag(run / "bag")
+    u_sil = np.asarray(data["/actuator/command"]["u"], float)
+    np.testing.assert_array_equal(u_sil, np.column_stack([ts["u_1"], ts["u_2"]]))
+    st = data["/controller/status"]
+    t = np.round(np.asarray(st["header.stamp"], float) / 0.05) * 0.05
+    mode = np.asarray(st["mode"], int)
+    changes = [
+        (round(float(t[i]), 2), int(mode[i])) for i in range(1, len(t)) if mode[i] != mode[i - 1]
+    ]
+    assert changes == [(round(tt, 2), mm) for tt, mm, _ in m["controller_transitions"]]
+    rel = data["/drop/release"]
+    assert len(rel) == 1 and m["release_time_s"] is not None
+    t_rel = float(np.asarray(rel["header.stamp"], float)[0])
+    assert t_rel == pytest.approx(m["release_time_s"], abs=1e-9) and not 4.0 <= t_rel < 8.0
+    assert bool(np.asarray(data["/plant/release_truth"]["requirement_met"])[0])
+
+
 # ----------------------------------------------------------------------------- sensor fault, SIL
 def test_imu_dropout_through_sil_matches_in_process(tmp_path):
     """The same fault scenario file through sil.sh (every node a process, lock-step): SAFE,
