@@ -15,7 +15,16 @@ from typing import Any
 
 import yaml
 
-__all__ = ["flatten", "nest", "read_param_file"]
+__all__ = ["flatten", "load_yaml", "nest", "read_param_file"]
+
+#: libyaml's parser when PyYAML has it (about 10x faster on our files; the same safe
+#: constructor and resolver as ``yaml.SafeLoader``, so the same values and types).
+_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+
+
+def load_yaml(text: str) -> Any:
+    """``yaml.safe_load(text)``, with libyaml's parser when available."""
+    return yaml.load(text, Loader=_LOADER)
 
 
 def flatten(d: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
@@ -61,7 +70,7 @@ def read_param_file(
     except OSError as exc:
         raise ValueError(f"{what} {p}: cannot be read ({exc.strerror})") from exc
     try:
-        doc = yaml.safe_load(text)
+        doc = load_yaml(text)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""

@@ -84,3 +84,24 @@ def test_read_param_file_errors_name_the_file_and_the_place(tmp_path):
     listy.write_text("- 1\n- 2\n")
     with pytest.raises(ValueError, match=r"expected a mapping .* got list"):
         read_param_file(listy)
+
+
+def test_load_yaml_equals_safe_load_on_every_shipped_file():
+    """The libyaml fast path reads every parameter, scenario and dispersion file of the
+    repository to exactly what ``yaml.safe_load`` gives (values and types)."""
+    from pathlib import Path
+
+    import yaml
+
+    from balloon_common.paramfile import load_yaml
+
+    root = Path(__file__).resolve().parents[3]
+    files = sorted(root.glob("src/*/*/config/*.yaml")) + sorted(
+        root.glob("src/balloon_tools/balloon_tools/scenarios/**/*.yaml")
+    )
+    assert len(files) >= 10, files
+    for f in files:
+        text = f.read_text()
+        a, b = load_yaml(text), yaml.safe_load(text)
+        assert a == b, f
+        assert repr(a) == repr(b), f  # same types (1.0e6 stays a string in both, 1 an int)

@@ -45,9 +45,8 @@ from types import SimpleNamespace
 from typing import Any, NamedTuple
 
 import numpy as np
-import yaml
 
-from balloon_common.paramfile import flatten
+from balloon_common.paramfile import flatten, load_yaml
 
 __all__ = [
     "Scenario",
@@ -126,7 +125,7 @@ def load_scenario(name_or_path: str | None) -> Scenario:
     if not p.is_file():
         known = sorted(x.stem for x in scenario_dir().glob("*.yaml"))
         raise ValueError(f"scenario {name_or_path!r} not found (known: {known}, or a file path)")
-    doc = yaml.safe_load(p.read_text()) or {}
+    doc = load_yaml(p.read_text()) or {}
     allowed = {
         "name",
         "description",
