@@ -24,12 +24,14 @@ ROS clock (no ``/clock`` subscription); the tick time is the stamp t_k of its in
 from __future__ import annotations
 
 import math
+import struct
 import time
 from typing import Any
 
 import numpy as np
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
+from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import Imu
 
 from balloon_common import topics
@@ -109,6 +111,28 @@ def estimate_to_msg(est, seq: int) -> EstimatorState:
     return m
 
 
+_IMU_GYRO = {"<": struct.Struct("<12d"), ">": struct.Struct(">12d")}
+
+
+def imu_gyro_from_cdr(data: bytes) -> tuple[int, int, tuple, tuple] | None:
+    """Stamp (sec, nanosec), angular velocity (3) and its covariance (9) of a serialised
+    ``sensor_msgs/Imu`` (plain CDR, either byte order), or None for another encapsulation.
+
+    Layout after the 4-byte encapsulation header (alignment relative to its end): header stamp
+    (int32, uint32), frame_id (uint32 length incl. NUL, bytes), then float64 fields aligned to
+    8: orientation (4), orientation_covariance (9), angular_velocity (3),
+    angular_velocity_covariance (9), ... Tested against rclpy's serialisation.
+    """
+    if data[0] != 0 or data[1] not in (0, 1):
+        return None
+    e = "<" if data[1] == 1 else ">"
+    sec, nanosec, n = struct.unpack_from(e + "iII", data, 4)
+    p = 12 + n  # offset (from the CDR origin) after frame_id
+    p = (p + 7) // 8 * 8
+    vals = _IMU_GYRO[e].unpack_from(data, 4 + p + 13 * 8)
+    return sec, nanosec, vals[:3], vals[3:]
+
+
 class ControllerNode(Node):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("controller_node", **kwargs)
@@ -174,6 +198,7 @@ class ControllerNode(Node):
         self.truths: dict[int, PlantState] = {}
         self.newest_stamp = -math.inf
         self.seq = {"cmd": 0, "est": 0, "status": 0}
+        self._imu_fast: bool | None = None  # raw IMU reader checked (first message)
         self.last_tick_k: int | None = None
         self.last_act: ActuatorState | None = None
         self.first_seen: dict[int, float] = {}  # real time: tick -> wall time of its 1st input
@@ -185,7 +210,12 @@ class ControllerNode(Node):
         )
         # lock-step inputs: READY is logged only once each is matched to its publisher(s)
         self._inputs = {
-            topics.IMU: (self.create_subscription(Imu, topics.IMU, self._on_imu, DATA_QOS), 1),
+            # raw CDR: the gyro fields are read with one struct call (imu_gyro_from_cdr), the
+            # first message checked against the full deserialisation
+            topics.IMU: (
+                self.create_subscription(Imu, topics.IMU, self._on_imu_raw, DATA_QOS, raw=True),
+                1,
+            ),
             topics.ENCODER: (
                 self.create_subscription(Encoder, topics.ENCODER, self._on_encoder, DATA_QOS),
                 1,
@@ -235,6 +265,37 @@ class ControllerNode(Node):
 
     def _k(self, stamp) -> int:
         return round((stamp.sec * 1_000_000_000 + stamp.nanosec) / self.dt_ns)
+
+    def _on_imu_raw(self, data: bytes) -> None:
+        if self._imu_fast is None:  # first message: the fast reader must agree with rclpy
+            m = deserialize_message(data, Imu)
+            fast = imu_gyro_from_cdr(data)
+            full = (
+                m.header.stamp.sec,
+                m.header.stamp.nanosec,
+                (m.angular_velocity.x, m.angular_velocity.y, m.angular_velocity.z),
+                tuple(float(v) for v in m.angular_velocity_covariance),
+            )
+            self._imu_fast = fast == full
+            if not self._imu_fast:
+                self.get_logger().error(
+                    f"{topics.IMU}: the fixed-layout CDR reader disagrees with rclpy "
+                    f"({fast} != {full}): deserialising every message instead"
+                )
+            self._on_imu(m)
+            return
+        if not self._imu_fast:
+            self._on_imu(deserialize_message(data, Imu))
+            return
+        fields = imu_gyro_from_cdr(data)
+        if fields is None:  # not plain CDR (another encapsulation): the general path
+            self._on_imu(deserialize_message(data, Imu))
+            return
+        sec, nanosec, w, cov = fields
+        t = round((sec * 1_000_000_000 + nanosec) / self.dt_ns) * self.dt
+        self.buf["imu"].append((t, self.received[topics.IMU], np.array(w), gyro_variance(cov)))
+        self.received[topics.IMU] += 1
+        self._try()
 
     def _on_imu(self, m: Imu) -> None:
         w = np.array([m.angular_velocity.x, m.angular_velocity.y, m.angular_velocity.z])
