@@ -50,7 +50,7 @@ from balloon_msgs.msg import (
 
 from .controller import Controller
 from .estimator import Estimator, TruthEstimator, feed_canonical, gyro_variance
-from .node_common import declare_fsw_parameters, design_or_load_gains, stamp_ns_to_t
+from .node_common import declare_fsw_parameters, design_or_load_gains, ns_to_t, stamp_ns_to_t
 from .warmup import warm_up
 
 __all__ = ["ControllerNode", "estimate_to_msg", "main", "plant_state_to_q"]
@@ -131,6 +131,13 @@ def imu_gyro_from_cdr(data: bytes) -> tuple[int, int, tuple, tuple] | None:
     p = (p + 7) // 8 * 8
     vals = _IMU_GYRO[e].unpack_from(data, 4 + p + 13 * 8)
     return sec, nanosec, vals[:3], vals[3:]
+
+
+def imu_gyro_fields(m: Imu) -> tuple[int, int, tuple, tuple]:
+    """What :func:`imu_gyro_from_cdr` reads, from a deserialised message."""
+    w = m.angular_velocity
+    cov = tuple(float(v) for v in m.angular_velocity_covariance)
+    return m.header.stamp.sec, m.header.stamp.nanosec, (w.x, w.y, w.z), cov
 
 
 class ControllerNode(Node):
@@ -267,42 +274,22 @@ class ControllerNode(Node):
         return round((stamp.sec * 1_000_000_000 + stamp.nanosec) / self.dt_ns)
 
     def _on_imu_raw(self, data: bytes) -> None:
-        if self._imu_fast is None:  # first message: the fast reader must agree with rclpy
-            m = deserialize_message(data, Imu)
-            fast = imu_gyro_from_cdr(data)
-            full = (
-                m.header.stamp.sec,
-                m.header.stamp.nanosec,
-                (m.angular_velocity.x, m.angular_velocity.y, m.angular_velocity.z),
-                tuple(float(v) for v in m.angular_velocity_covariance),
-            )
-            self._imu_fast = fast == full
-            if not self._imu_fast:
-                self.get_logger().error(
-                    f"{topics.IMU}: the fixed-layout CDR reader disagrees with rclpy "
-                    f"({fast} != {full}): deserialising every message instead"
-                )
-            self._on_imu(m)
-            return
-        if not self._imu_fast:
-            self._on_imu(deserialize_message(data, Imu))
-            return
-        fields = imu_gyro_from_cdr(data)
-        if fields is None:  # not plain CDR (another encapsulation): the general path
-            self._on_imu(deserialize_message(data, Imu))
-            return
+        fields = imu_gyro_from_cdr(data) if self._imu_fast is not False else None
+        if fields is None or self._imu_fast is None:
+            # another encapsulation, a reader found wrong, or the first message (the fast
+            # reader must agree with rclpy): the full deserialisation
+            full = imu_gyro_fields(deserialize_message(data, Imu))
+            if self._imu_fast is None:
+                self._imu_fast = fields == full
+                if not self._imu_fast:
+                    self.get_logger().error(
+                        f"{topics.IMU}: the fixed-layout CDR reader disagrees with rclpy "
+                        f"({fields} != {full}): deserialising every message instead"
+                    )
+            fields = full
         sec, nanosec, w, cov = fields
-        t = round((sec * 1_000_000_000 + nanosec) / self.dt_ns) * self.dt
+        t = ns_to_t(sec * 1_000_000_000 + nanosec, self.dt_ns, self.dt)
         self.buf["imu"].append((t, self.received[topics.IMU], np.array(w), gyro_variance(cov)))
-        self.received[topics.IMU] += 1
-        self._try()
-
-    def _on_imu(self, m: Imu) -> None:
-        w = np.array([m.angular_velocity.x, m.angular_velocity.y, m.angular_velocity.z])
-        t = self._t(m.header.stamp)
-        self.buf["imu"].append(
-            (t, self.received[topics.IMU], w, gyro_variance(m.angular_velocity_covariance))
-        )
         self.received[topics.IMU] += 1
         self._try()
 

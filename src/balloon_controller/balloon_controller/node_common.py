@@ -17,7 +17,7 @@ from balloon_common.node_util import drop_sim_clock
 
 from .params import SPEC, ControllerConfig, load_config
 
-__all__ = ["declare_fsw_parameters", "design_or_load_gains", "stamp_ns_to_t"]
+__all__ = ["declare_fsw_parameters", "design_or_load_gains", "ns_to_t", "stamp_ns_to_t"]
 
 NODE_PARAMS: dict[str, tuple[Any, str]] = {
     "damper": (True, "plant has the ball damper fitted (gains must match)"),
@@ -118,7 +118,11 @@ def design_or_load_gains(cfg: ControllerConfig, own: dict[str, Any]):
     return params, gains, models, lm
 
 
-def stamp_ns_to_t(stamp, dt_ns: int, dt: float) -> float:
+def ns_to_t(ns: int, dt_ns: int, dt: float) -> float:
     """Canonical time ``k * dt`` with ``k = round(ns / dt_ns)`` (bit-identical to in-process)."""
-    ns = stamp.sec * 1_000_000_000 + stamp.nanosec
     return round(ns / dt_ns) * dt
+
+
+def stamp_ns_to_t(stamp, dt_ns: int, dt: float) -> float:
+    """:func:`ns_to_t` of a ``builtin_interfaces/Time`` stamp."""
+    return ns_to_t(stamp.sec * 1_000_000_000 + stamp.nanosec, dt_ns, dt)

@@ -12,7 +12,7 @@ pytest.importorskip("rclpy")
 from rclpy.serialization import serialize_message
 from sensor_msgs.msg import Imu
 
-from balloon_controller.controller_node import imu_gyro_from_cdr
+from balloon_controller.controller_node import imu_gyro_fields, imu_gyro_from_cdr
 
 
 def _msg(rng, frame_id: str) -> Imu:
@@ -33,7 +33,9 @@ def _msg(rng, frame_id: str) -> Imu:
 def _expected(m: Imu):
     w = m.angular_velocity
     cov = tuple(float(v) for v in m.angular_velocity_covariance)
-    return m.header.stamp.sec, m.header.stamp.nanosec, (w.x, w.y, w.z), cov
+    expected = m.header.stamp.sec, m.header.stamp.nanosec, (w.x, w.y, w.z), cov
+    assert imu_gyro_fields(m) == expected  # the node's general path reads the same fields
+    return expected
 
 
 @pytest.mark.parametrize("n", range(12))
