@@ -1,8 +1,8 @@
 """Warm-up of the flight software's compiled code paths before a node declares itself READY.
 
-The estimator and the arbiter call numba-compiled kernels (``kf_kernels``, the arbiter's window
-search). Their first call in a process loads the machine code from numba's on-disk cache (or
-compiles it), which takes tens of milliseconds per kernel: measured on this machine, the first
+The estimator calls numba-compiled kernels (``kf_kernels``). Their first call in a process
+loads the machine code from numba's on-disk cache (or compiles it), which takes tens of
+milliseconds per kernel: measured on this machine, the first
 control tick took 8 ms and the first tick with a star-tracker frame 55-78 ms, against 0.3 and
 0.5 ms afterwards. In a real-time run that is a late command, and the plant's command watchdog
 (0.5 s) sees the controller stall at start-up and after a restart.

@@ -135,7 +135,6 @@ class _SensorShell(Node):
         super().__init__(node_name, **kwargs)
         self.n_states = 0  # truth messages processed (observability for tests)
         drop_sim_clock(self)
-        self._groups = tuple(c.GROUP for c in self.CHANNELS)
         values: dict[str, dict[str, Any]] = {c.GROUP: {} for c in self.CHANNELS}
         for cls in self.CHANNELS:
             for spec in param_specs(cls.CONFIG):
@@ -148,7 +147,7 @@ class _SensorShell(Node):
                 raise ValueError(f"{name}: {val!r} is not in the valid range [{lo}, {hi}] s")
             schedule[name] = float(val)
         self._refuse_unknown()
-        # ValueError names param/value/range
+        # config_from_flat: a ValueError names parameter, value and valid range
         configs = [config_from_flat(c.CONFIG, values[c.GROUP]) for c in self.CHANNELS]
         ratio = schedule["dt_control"] / schedule["dt_plant"]
         if abs(ratio - round(ratio)) > 1e-9:
@@ -210,7 +209,8 @@ class _SensorShell(Node):
 
     def _refuse_unknown(self) -> None:
         """Unknown names of this node's groups (or bare names) are errors; other groups not."""
-        others = tuple(f"{g}." for g in _GROUPS if g not in self._groups)
+        mine = {c.GROUP for c in self.CHANNELS}
+        others = tuple(f"{g}." for g in _GROUPS if g not in mine)
         unknown = sorted(
             n
             for n in self._parameter_overrides
