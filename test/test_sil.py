@@ -44,18 +44,23 @@ def _children_of(pid: int) -> list[int]:
     return [int(p) for p in out.stdout.split()]
 
 
-@pytest.fixture(scope="module")
-def sil_run(tmp_path_factory):
-    out = tmp_path_factory.mktemp("sil") / "run"
+def _sil(out, *args: str) -> str:
+    """Fly ``scripts/sil.sh --out OUT ARGS`` to the end; it must succeed. Its stdout."""
     proc = subprocess.run(
-        [str(SIL), "--duration", str(DURATION), "--seed", str(SEED), "--out", str(out)],
+        [str(SIL), "--out", str(out), *args],
         capture_output=True,
         text=True,
         timeout=600,
         env=dict(os.environ),
     )
     assert proc.returncode == 0, proc.stdout + proc.stderr
-    return out, proc.stdout
+    return proc.stdout
+
+
+@pytest.fixture(scope="module")
+def sil_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("sil") / "run"
+    return out, _sil(out, "--duration", str(DURATION), "--seed", str(SEED))
 
 
 def test_sil_run_records_every_topic_at_its_rate_without_loss(sil_run):
@@ -113,16 +118,9 @@ def test_separate_sensor_processes_fly_the_same_commands(tmp_path):
 
     duration = 8.0
     out = tmp_path / "separate"
-    proc = subprocess.run(
-        [
-            *(str(SIL), "--duration", str(duration), "--seed", str(SEED), "--out", str(out)),
-            *("--separate-sensors", "--no-analysis"),
-        ],
-        capture_output=True,
-        text=True,
-        timeout=600,
+    _sil(
+        out, "--duration", str(duration), "--seed", str(SEED), "--separate-sensors", "--no-analysis"
     )
-    assert proc.returncode == 0, proc.stdout + proc.stderr
     for node in ("star_tracker", "encoder", "imu"):
         assert "READY" in (out / "logs" / f"{node}.log").read_text(), node
     assert not (out / "logs" / "sensors.log").exists()
@@ -144,16 +142,7 @@ def test_stop_on_release_ends_the_flight_at_the_release(tmp_path):
 
     scn = ROOT / "src/balloon_tools/balloon_tools/scenarios/faults/base.yaml"  # release at ~5 s
     out = tmp_path / "stop"
-    proc = subprocess.run(
-        [
-            *(str(SIL), "--scenario", str(scn), "--duration", "30", "--seed", "1"),
-            *("--out", str(out), "--stop-on-release"),
-        ],
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
-    assert proc.returncode == 0, proc.stdout + proc.stderr
+    _sil(out, "--scenario", str(scn), "--duration", "30", "--seed", "1", "--stop-on-release")
     m = run(str(scn), duration=30.0, seed=1, stop_on_release=True)
     drop = json.loads((out / "metrics.json").read_text())["drop"]
     assert drop["released"] and drop["drop_epoch"] == pytest.approx(m["release_time_s"], abs=1e-9)
