@@ -82,6 +82,7 @@ class ArbiterNode(Node):
         self.dt = float(own["dt_plant"])
         self.dt_ns = round(self.dt * 1e9)
         self.ests: dict[int, EstimatorState] = {}
+        self.first_k: int | None = None
         self.stats: dict[int, ControllerStatus] = {}
         self.seq = 0
         self.pub_status = self.create_publisher(DropStatus, topics.DROP_STATUS, DATA_QOS)
@@ -109,6 +110,7 @@ class ArbiterNode(Node):
     def _try(self) -> None:
         for k in sorted(set(self.ests) & set(self.stats)):
             e, s = self.ests.pop(k), self.stats.pop(k)
+            self._drop_unpaired(k)
             t = stamp_ns_to_t(e.header.stamp, self.dt_ns, self.dt)
             est = estimate_from_msg(e, t, self.models, s)
             st, rel = self.arb.update(t, est, s.mode, s.reason)
@@ -123,6 +125,27 @@ class ArbiterNode(Node):
                 r.reason = rel.reason
                 self.pub_release.publish(r)
                 self.get_logger().info(f"RELEASE at {rel.t:.2f} s: {rel.reason}")
+
+    def _drop_unpaired(self, k: int) -> None:
+        """Forget inputs older than the tick just paired: each topic arrives in order
+        (RELIABLE), so their partner is never coming. Say so: those ticks were not judged."""
+        for name, d in (("/estimator/state", self.ests), ("/controller/status", self.stats)):
+            old = [j for j in d if j < k]
+            for j in old:
+                del d[j]
+            if old:
+                other = "/controller/status" if name == "/estimator/state" else "/estimator/state"
+                self.get_logger().warning(
+                    f"{len(old)} tick(s) of {name} at t = {old[0] * self.dt:.3f}.."
+                    f"{old[-1] * self.dt:.3f} s came without {other}: not judged"
+                )
+        if self.first_k is None:
+            self.first_k = k
+            if k != 0:
+                self.get_logger().warning(
+                    f"first input pair at t = {k * self.dt:.3f} s, not t = 0: the arbiter "
+                    "joined late (or its readers matched late) and never saw the earlier ticks"
+                )
 
     def _publish_status(self, st) -> None:
         m = DropStatus()

@@ -143,6 +143,60 @@ def test_arbiter_node_releases_once():
         rclpy.try_shutdown(context=ctx)
 
 
+def test_arbiter_node_says_which_ticks_it_never_judged():
+    """A late joiner (first pair at t > 0) and inputs without a partner are logged as
+    warnings and forgotten, not kept and silently skipped (the replay race of 2026-12-13)."""
+    from balloon_common.node_util import sec_to_stamp
+    from balloon_controller.arbiter_node import ArbiterNode
+    from balloon_msgs.msg import ControllerStatus, EstimatorState
+
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=DOMAIN + 5)
+    try:
+        node = ArbiterNode(context=ctx)
+        warnings = []
+
+        class _Log:
+            def warning(self, text):
+                warnings.append(text)
+
+            def info(self, text):
+                pass
+
+        node.get_logger = lambda: _Log()
+        published = []
+        node._publish_status = published.append
+
+        def est(t):
+            m = EstimatorState()
+            m.header.stamp = sec_to_stamp(t)
+            return m
+
+        def stat(t):
+            m = ControllerStatus()
+            m.header.stamp = sec_to_stamp(t)
+            return m
+
+        # estimator states of 0.00..0.10 s reach the arbiter, its /controller/status reader
+        # only matches at 0.15 s
+        for t in (0.0, 0.05, 0.10):
+            node._on_est(est(t))
+        assert not warnings and not published
+        node._on_status(stat(0.15))
+        node._on_est(est(0.15))
+        assert len(published) == 1 and abs(published[0].t - 0.15) < 1e-12
+        assert any("3 tick(s) of /estimator/state at t = 0.000..0.100 s" in w for w in warnings)
+        assert any("first input pair at t = 0.150 s" in w for w in warnings)
+        assert not node.ests and not node.stats
+        # a nominal next tick: nothing more to say
+        n = len(warnings)
+        node._on_est(est(0.20))
+        node._on_status(stat(0.20))
+        assert len(published) == 2 and len(warnings) == n
+    finally:
+        rclpy.try_shutdown(context=ctx)
+
+
 def test_controller_node_input_timeout_runs_tick_and_reports_stale():
     import time
 

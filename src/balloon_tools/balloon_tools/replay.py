@@ -613,6 +613,38 @@ class _NodeFailed(Exception):
     pass
 
 
+#: readers each output topic needs before playback: the player and the recorder, and the
+#: arbiter for the controller's two outputs it pairs (a count of 2 there let playback start
+#: before the arbiter was discovered: it then missed the first ticks, CI of 2026-12-13)
+OUTPUT_READERS = {CMD: 2, EST: 3, STATUS: 3, DROP_STATUS: 2, DROP_RELEASE: 2}
+
+
+def first_tick_missing(
+    flight: Flight, tick_ns: int, captured: dict[str, list[tuple[int, bytes]]]
+) -> str | None:
+    """Why the first played tick is not complete yet, or None when it is (ROS-free).
+
+    The arbiter is outside the lock-step loop: nothing waits for it, so if its readers of
+    /estimator/state or /controller/status matched after tick 0 was published it silently
+    misses the first ticks and every later status differs. Its answer to the first tick is
+    therefore awaited like the controller's command: the original's status at that stamp
+    must come back (a later first status means tick 0 is lost for good).
+    """
+    want = [s for s, _r in flight.outputs.get(DROP_STATUS, []) if s == tick_ns]
+    if not want:  # the original arbiter said nothing at the first tick: nothing to await
+        return None
+    got = sorted(s for s, _r in captured.get(DROP_STATUS, []))
+    if got and got[0] == tick_ns:
+        return None
+    t = tick_ns * 1e-9
+    if got:
+        return (
+            f"the arbiter's first /drop/status is for t = {got[0] * 1e-9:.3f} s, not the "
+            f"first tick t = {t:.3f} s: its readers matched the controller's writers too late"
+        )
+    return f"no /drop/status for the first tick (t = {t:.3f} s) from the replayed arbiter"
+
+
 class _FirstTickLost(Exception):
     """The fresh controller never answered tick 0: its readers matched the player's writers
     too late (the lock-step start-up race, docs/faults.md D7). Nothing was fed: start over."""
@@ -753,7 +785,7 @@ def _play_once(
             waiting += [
                 t
                 for t, sub in subs.items()
-                if sub.get_publisher_count() < 1 or node.count_subscribers(t) < 2
+                if sub.get_publisher_count() < 1 or node.count_subscribers(t) < OUTPUT_READERS[t]
             ]
             if ready and not waiting:
                 break
@@ -789,6 +821,14 @@ def _play_once(
                             f"{tick.stamp_ns * 1e-9:.3f} s) within "
                             f"{first_tick_timeout:g} s"
                         )
+                missing = first_tick_missing(flight, tick.stamp_ns, captured)
+                deadline = time.monotonic() + first_tick_timeout
+                while missing and not captured[DROP_STATUS] and time.monotonic() < deadline:
+                    executor.spin_once(timeout_sec=0.02)
+                    check()
+                    missing = first_tick_missing(flight, tick.stamp_ns, captured)
+                if missing:
+                    raise _FirstTickLost(missing)
                 if "barrier incomplete" in kids.log_text("controller"):
                     raise _FirstTickLost(
                         "the first tick ran on an incomplete barrier (some inputs of t = "
