@@ -186,6 +186,19 @@ def _windows(data: Any, m: dict[str, Any], problems: list[str]) -> None:
         i = _first_true(t, inwin)
         m["window_arbiter"]["first_in_window_state_at"] = _f(t[i]) if i is not None else None
         m["window_arbiter"]["inhibited_fraction"] = _f(np.mean(np.asarray(ds["state"]) == 3))
+        # the arbiter is outside the lock-step loop: nothing stops a run whose arbiter joined
+        # (or matched the controller's writers) late, so say it when it never judged the first
+        # ticks (a replay of 2026-12-13 showed it; docs/analysis.md)
+        if ESTIMATOR_STATE in data and len(data[ESTIMATOR_STATE]) and len(t):
+            t_e0 = float(_stamp(data[ESTIMATOR_STATE])[0])
+            late = float(t[0]) - t_e0
+            m["window_arbiter"]["first_status_after_first_estimate_s"] = _f(late)
+            if late > 1e-6:
+                problems.append(
+                    f"{DROP_STATUS} starts at t = {float(t[0]):.3f} s, {ESTIMATOR_STATE} at "
+                    f"t = {t_e0:.3f} s: the arbiter never judged the first {late:.3f} s (it "
+                    "joined late or its readers matched the controller's writers late)"
+                )
     else:
         problems.append(f"{DROP_STATUS} missing: the arbiter's view is unknown")
 

@@ -197,6 +197,23 @@ def test_truncated_bag(tmp_path: Path) -> None:
     assert read_bag(bag).problems == ["no recorder_stats.json (recorder did not close the bag)"]
 
 
+def test_an_arbiter_that_missed_the_first_ticks_is_a_problem(tmp_path: Path) -> None:
+    """/drop/status starting after /estimator/state: the arbiter never judged those ticks."""
+    bag = tmp_path / "late"
+    msgs = synthetic_flight(10.0)
+
+    def stamp(msg) -> float:
+        return msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+
+    t0 = min(stamp(x[3]) for x in msgs if x[0] == "/estimator/state")
+    msgs = [x for x in msgs if not (x[0] == "/drop/status" and stamp(x[3]) < t0 + 1.0 - 1e-6)]
+    write_messages(bag, msgs)
+    m = analyze(bag, tmp_path / "out")
+    late = [p for p in m["problems"] if p.startswith("/drop/status starts at")]
+    assert len(late) == 1 and "never judged the first 1.000 s" in late[0], m["problems"]
+    assert m["window_arbiter"]["first_status_after_first_estimate_s"] == pytest.approx(1.0)
+
+
 def test_bag_with_missing_topics(tmp_path: Path) -> None:
     bag = tmp_path / "few"
     msgs = [x for x in synthetic_flight(5.0) if x[0] in ("/sensors/imu", "/clock")]
