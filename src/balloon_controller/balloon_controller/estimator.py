@@ -435,6 +435,9 @@ class Estimator:
                 ab = (int(idx[0]), int(idx[1]), float(val[0]), float(val[1]))
             self._enc_ix[ax] = (np.ix_(idx, idx), val, ab)
         self.now: float | None = None  # tick time (feed_canonical): later stamps are refused
+        # gyro kinematics (_euler_rates): (cos phi, sin phi, tan theta) of the 3-2-1 angles at
+        # the last control tick (set_command); identity until then
+        self._kin = (1.0, 0.0, 0.0)
         self._limits: dict[str, float] | None = None  # health(): input age limits
 
     # ------------------------------------------------------------------ bookkeeping
@@ -680,6 +683,22 @@ class Estimator:
         self.u = (float(u[0]), float(u[1]))
         if self.hist and abs(self.hist[-1].t - t) < self.dt / 2:
             self.hist[-1].u = self.u
+        if self.p.gyro_euler_kinematics:
+            phi = self.f["roll"].x.item(self.f["roll"].i_pay)
+            theta = self.f["pitch"].x.item(self.f["pitch"].i_pay)
+            if math.isfinite(phi) and math.isfinite(theta) and max(abs(phi), abs(theta)) < 1.0:
+                self._kin = (math.cos(phi), math.sin(phi), math.tan(theta))
+
+    def _euler_rates(self, wx: float, wy: float, wz: float) -> tuple[float, float]:
+        """(phi_dot, theta_dot) of the payload's 3-2-1 angles from its body rates, at the
+        angles of the last control tick: ``theta_dot = wy cos(phi) - wz sin(phi)``,
+        ``phi_dot = wx + (wy sin(phi) + wz cos(phi)) tan(theta)``. The filters' angles are
+        3-2-1 angles (what the star tracker gives); a gyro measures body rates, which differ
+        from their rates by the yaw rate times the lean: 1.5-4e-4 rad/s at 3-4 deg of lean and
+        the 3.5-8e-3 rad/s yaw rate of a windy flight, i.e. 2-4 star-tracker sigmas between two
+        frames (docs/control.md, "Gyro kinematics"). At zero angles the floats are wx, wy."""
+        c, s, tn = self._kin
+        return wx + (wy * s + wz * c) * tn, wy * c - wz * s
 
     def add_gyro(
         self, t: float, omega_P: np.ndarray, var: np.ndarray | None = None, valid: bool = True
@@ -704,6 +723,7 @@ class Estimator:
             vx, vy = float(var[0]), float(var[1])
             if not (vx > 0 and vy > 0 and math.isfinite(vx) and math.isfinite(vy)):
                 vx = vy = r0
+        wx, wy = self._euler_rates(wx, wy, wz)
         meas = [("pitch", "gyro", wy, vy), ("roll", "gyro", wx, vx)]
         self._fuse(t, meas)
         self.last["imu"] = t
@@ -795,6 +815,9 @@ class Estimator:
             ry.append(vy)
         if not per_row:  # one variance row (or none) for every sample
             rx, ry = rx * n, ry * n
+        if self._kin != (1.0, 0.0, 0.0):  # add_gyro's body -> 3-2-1 angle rates
+            er = self._euler_rates
+            wl = [[*er(wx, wy, wz), wz] for wx, wy, wz in wl]
         return ts, wl, rx, ry, n_pred, t_cur
 
     def _gyro_program_arrays(self, plan, extra=(), extra_p=(), extra_r=()):

@@ -123,6 +123,13 @@ SPEC: dict[str, tuple[Any, type, tuple[float, float] | None, str]] = {
     "estimator.sigma0_rate": (0.02, float, (1e-9, 1.0), "initial rate 1-sigma [rad/s]"),
     "estimator.sigma0_xi": (0.05, float, (1e-9, 10.0), "initial damper ball position 1-sigma [m]"),
     "estimator.sigma0_xi_rate": (0.05, float, (1e-9, 10.0), "initial damper rate 1-sigma [m/s]"),
+    "estimator.gyro_euler_kinematics": (
+        True,
+        bool,
+        None,
+        "convert the body rates to the rates of the 3-2-1 angles the filters estimate, at the "
+        "angles of the last control tick (false: gyro x/y taken as phi_dot/theta_dot) [-]",
+    ),
     # fault detection (docs/control.md, "Fault detection")
     "estimator.nis_window": (
         4,
@@ -319,6 +326,7 @@ class EstimatorParams:
     sigma0_rate: float
     sigma0_xi: float
     sigma0_xi_rate: float
+    gyro_euler_kinematics: bool
     nis_window: int
     nis_star_threshold: float
     nis_encoder_threshold: float

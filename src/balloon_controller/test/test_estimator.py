@@ -1,6 +1,7 @@
 """Estimator: consistency (NEES/NIS) on a simulated run of the linear model, delayed star
 tracker = undelayed replay, input validation and staleness."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -10,7 +11,10 @@ from conftest import reduced_models
 from balloon_controller.estimator import Estimator, euler321_from_quaternion
 from balloon_controller.params import load_config
 
-P = load_config().estimator
+# The simulated truth of these tests is the filter's own LINEAR model, in which the gyro measures
+# the rates of the filter's angles; the flight setting converts body rates to those rates
+# (gyro_euler_kinematics, tested below against the nonlinear plant), which this truth has not.
+P = dataclasses.replace(load_config().estimator, gyro_euler_kinematics=False)
 AXES = ("pitch", "roll")
 ACT = {"pitch": 0, "roll": 1}
 GYR = {"pitch": 1, "roll": 0}
@@ -203,3 +207,45 @@ def test_quaternion_to_paper_euler_321():
     r = Rotation.from_euler("ZYX", [psi, theta, phi])  # intrinsic z-y'-x'': C_IP
     got = euler321_from_quaternion(r.as_quat())
     np.testing.assert_allclose(got, (phi, theta, psi), atol=1e-12)
+
+
+def test_gyro_body_rates_become_the_rates_of_the_3_2_1_angles_of_the_plant(models):
+    """The plant's payload attitude is 3-2-1 (phi_P, theta_P, psi_P) and its gyro measures
+    body rates: at a lean with yaw rate, _euler_rates recovers the coordinate rates the
+    filters estimate; taking gyro x/y as phi_dot/theta_dot is off by the yaw rate x the lean."""
+    from balloon_plant.params import load_plant_params
+    from balloon_plant.sim import Plant
+
+    plant = Plant(load_plant_params(), damper=True)
+    coords = list(plant.linear_model.coords)
+    nq = len(coords)
+    est = Estimator(models, load_config().estimator)
+    assert est.p.gyro_euler_kinematics
+    ip, ir = est.f["pitch"].i_pay, est.f["roll"].i_pay
+    for phi, theta, psi, rates in (
+        (0.05, -0.06, 0.7, (0.01, -0.02, 0.008)),
+        (-0.066, 0.02, -2.0, (-0.004, 0.003, 0.005)),
+    ):
+        x = plant.x.copy()
+        for c, v in zip(("phi_P", "theta_P", "psi_P"), (phi, theta, psi), strict=True):
+            x[coords.index(c)] = v
+        for c, v in zip(("phi_P", "theta_P", "psi_P"), rates, strict=True):
+            x[nq + coords.index(c)] = v
+        plant.reset(x)
+        w = plant.truth().omega_P
+        est.f["roll"].x[ir], est.f["pitch"].x[ip] = phi, theta
+        est.set_command(0.0, (0.0, 0.0))  # latches the angles of this tick
+        phi_dot, theta_dot = est._euler_rates(*(float(v) for v in w))
+        assert phi_dot == pytest.approx(rates[0], abs=1e-15)
+        assert theta_dot == pytest.approx(rates[1], abs=1e-15)
+        # the body rates themselves are off by ~ yaw rate x lean (what the star tracker saw)
+        assert abs(w[0] - rates[0]) > 1e-4 or abs(w[1] - rates[1]) > 1e-4
+
+
+def test_gyro_kinematics_is_the_identity_before_the_first_tick_and_when_off(models):
+    est = Estimator(models, load_config().estimator)
+    assert est._euler_rates(0.1, -0.2, 0.3) == (0.1, -0.2)
+    off = Estimator(models, P)
+    off.f["roll"].x[off.f["roll"].i_pay] = 0.05
+    off.set_command(0.0, (0.0, 0.0))
+    assert off._euler_rates(0.1, -0.2, 0.3) == (0.1, -0.2)
