@@ -14,7 +14,7 @@ from rclpy.node import Node
 
 from balloon_common import topics
 from balloon_common.node_util import run_node, sec_to_stamp
-from balloon_common.qos import DATA_QOS, DECISION_QOS
+from balloon_common.qos import DECISION_QOS, OUTPUT_QOS
 from balloon_msgs.msg import ControllerStatus, DropStatus, EstimatorState, ReleaseCommand
 
 from .arbiter import Arbiter, WindowPredictor
@@ -85,11 +85,12 @@ class ArbiterNode(Node):
         self.first_k: int | None = None
         self.stats: dict[int, ControllerStatus] = {}
         self.seq = 0
-        self.pub_status = self.create_publisher(DropStatus, topics.DROP_STATUS, DATA_QOS)
+        self.pub_status = self.create_publisher(DropStatus, topics.DROP_STATUS, OUTPUT_QOS)
         self.pub_release = self.create_publisher(ReleaseCommand, topics.DROP_RELEASE, DECISION_QOS)
-        self.create_subscription(EstimatorState, topics.ESTIMATOR_STATE, self._on_est, DATA_QOS)
+        # TRANSIENT_LOCAL readers: matched late, the arbiter still gets the first ticks
+        self.create_subscription(EstimatorState, topics.ESTIMATOR_STATE, self._on_est, OUTPUT_QOS)
         self.create_subscription(
-            ControllerStatus, topics.CONTROLLER_STATUS, self._on_status, DATA_QOS
+            ControllerStatus, topics.CONTROLLER_STATUS, self._on_status, OUTPUT_QOS
         )
         self.get_logger().info(
             f"READY: arbiter_node: gains {gains.gains_id}, dwell "

@@ -36,7 +36,7 @@ from sensor_msgs.msg import Imu
 
 from balloon_common import topics
 from balloon_common.node_util import run_node, sec_to_stamp
-from balloon_common.qos import DATA_QOS
+from balloon_common.qos import DATA_QOS, OUTPUT_QOS
 from balloon_msgs.msg import (
     ActuatorCommand,
     ActuatorState,
@@ -210,10 +210,10 @@ class ControllerNode(Node):
         self.last_act: ActuatorState | None = None
         self.first_seen: dict[int, float] = {}  # real time: tick -> wall time of its 1st input
         self.n_late = 0
-        self.pub_cmd = self.create_publisher(ActuatorCommand, topics.ACTUATOR_COMMAND, DATA_QOS)
-        self.pub_est = self.create_publisher(EstimatorState, topics.ESTIMATOR_STATE, DATA_QOS)
+        self.pub_cmd = self.create_publisher(ActuatorCommand, topics.ACTUATOR_COMMAND, OUTPUT_QOS)
+        self.pub_est = self.create_publisher(EstimatorState, topics.ESTIMATOR_STATE, OUTPUT_QOS)
         self.pub_status = self.create_publisher(
-            ControllerStatus, topics.CONTROLLER_STATUS, DATA_QOS
+            ControllerStatus, topics.CONTROLLER_STATUS, OUTPUT_QOS
         )
         # lock-step inputs: READY is logged only once each is matched to its publisher(s)
         self._inputs = {

@@ -93,7 +93,7 @@ def test_controller_node_waits_for_barrier_then_commands():
 def test_arbiter_node_releases_once():
     from balloon_common import topics
     from balloon_common.node_util import sec_to_stamp
-    from balloon_common.qos import DATA_QOS, DECISION_QOS
+    from balloon_common.qos import DATA_QOS, DECISION_QOS, OUTPUT_QOS
     from balloon_controller.arbiter_node import ArbiterNode
     from balloon_controller.lqr import reduce_model
     from balloon_msgs.msg import ControllerStatus, DropStatus, EstimatorState, ReleaseCommand
@@ -110,8 +110,10 @@ def test_arbiter_node_releases_once():
     try:
         node = ArbiterNode(context=ctx)
         drv = rclpy.create_node("driver", context=ctx)
-        p_est = drv.create_publisher(EstimatorState, topics.ESTIMATOR_STATE, DATA_QOS)
-        p_st = drv.create_publisher(ControllerStatus, topics.CONTROLLER_STATUS, DATA_QOS)
+        # the controller's QoS (the arbiter's readers are TRANSIENT_LOCAL: a VOLATILE writer
+        # would not match them)
+        p_est = drv.create_publisher(EstimatorState, topics.ESTIMATOR_STATE, OUTPUT_QOS)
+        p_st = drv.create_publisher(ControllerStatus, topics.CONTROLLER_STATUS, OUTPUT_QOS)
         status, rel = [], []
         drv.create_subscription(DropStatus, topics.DROP_STATUS, status.append, DATA_QOS)
         drv.create_subscription(ReleaseCommand, topics.DROP_RELEASE, rel.append, DECISION_QOS)

@@ -10,8 +10,9 @@
 * QoS: a topic with publishers is subscribed with a profile compatible with all of them
   (RELIABLE if every publisher is, TRANSIENT_LOCAL if every publisher is, deep KEEP_LAST
   history); a topic of ALL_TOPICS without publisher yet is subscribed with the graph's contract
-  (RELIABLE, TRANSIENT_LOCAL for the one-shot decisions) and re-subscribed if a publisher turns
-  out incompatible. The publishers' offered profiles go into the bag (``offered_qos_profiles``).
+  (RELIABLE, TRANSIENT_LOCAL for the one-shot decisions and the flight software's outputs,
+  ``LATCHED_TOPICS``) and re-subscribed if a publisher turns out incompatible. The publishers'
+  offered profiles go into the bag (``offered_qos_profiles``).
 * Time stamps: the receive time of each message. With ``use_sim_time`` it is the sim time of
   the newest /clock received before the message (mapping of DDS receive times), otherwise the
   system receive time; both are independent of the recorder's own processing lag.
@@ -49,6 +50,14 @@ __all__ = ["Recorder", "main"]
 
 EXIT_EXISTS = 2
 DECISION_TOPICS = ("/drop/release", "/plant/release_truth")
+#: TRANSIENT_LOCAL by contract too (balloon_common.qos.OUTPUT_QOS): the flight software's outputs
+LATCHED_TOPICS = (
+    *DECISION_TOPICS,
+    "/actuator/command",
+    "/estimator/state",
+    "/controller/status",
+    "/drop/status",
+)
 DEFAULT_EXCLUDE = ["/rosout", "/parameter_events"]
 
 
@@ -335,7 +344,7 @@ class Recorder:
             latched = all(p.durability == DurabilityPolicy.TRANSIENT_LOCAL for p in pubs)
         else:  # contract of balloon_common.qos
             reliable = True
-            latched = topic in DECISION_TOPICS
+            latched = topic in LATCHED_TOPICS
         key = (int(reliable), int(latched))
         if self.sub_qos.get(topic) == key:
             return

@@ -702,7 +702,7 @@ def _play_once(
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.signals import SignalHandlerOptions
 
-        from balloon_common.qos import CLOCK_QOS, DATA_QOS, DECISION_QOS
+        from balloon_common.qos import CLOCK_QOS, DATA_QOS, DECISION_QOS, OUTPUT_QOS
 
         rclpy = _rclpy
         rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
@@ -760,10 +760,11 @@ def _play_once(
 
         subs = {}
         for topic, cls, qos in (
-            (CMD, ActuatorCommand, DATA_QOS),
-            (EST, EstimatorState, DATA_QOS),
-            (STATUS, ControllerStatus, DATA_QOS),
-            (DROP_STATUS, DropStatus, DATA_QOS),
+            # TRANSIENT_LOCAL readers (the writers' OUTPUT_QOS): a late match still delivers
+            (CMD, ActuatorCommand, OUTPUT_QOS),
+            (EST, EstimatorState, OUTPUT_QOS),
+            (STATUS, ControllerStatus, OUTPUT_QOS),
+            (DROP_STATUS, DropStatus, OUTPUT_QOS),
             (DROP_RELEASE, ReleaseCommand, DECISION_QOS),
         ):
             subs[topic] = node.create_subscription(
