@@ -371,6 +371,30 @@ def spec_scenario(spec: Mapping[str, Any]):
     return dataclasses.replace(scn, **changes)
 
 
+def preflight(spec: Mapping[str, Any]) -> None:
+    """Start ``spec`` for one control tick (the whole set-up path of a run: scenario, plant,
+    sensor and flight-software parameters, gains); ValueError naming what is wrong. A campaign
+    whose runs cannot start is refused before it starts, instead of a table of crashed runs
+    that reads like weather in which nothing drops."""
+    from balloon_tools.runner import run
+
+    try:
+        run(spec_scenario(spec), duration=0.05, seed=int(spec["seed"]), damper=spec.get("damper"))
+    except (ValueError, KeyError, TypeError, FileNotFoundError) as exc:
+        raise ValueError(f"run {spec.get('k', 0)} cannot start: {exc}") from exc
+
+
+def crashed(recs: Sequence[Mapping[str, Any]]) -> str | None:
+    """One line about the runs that crashed (outcome ``error``), or None."""
+    bad = [r for r in recs if r.get("outcome") == "error"]
+    if not bad:
+        return None
+    return (
+        f"{len(bad)} of {len(recs)} runs CRASHED (outcome 'error', counted as not dropping); "
+        f"first, run {bad[0].get('k')}: {bad[0].get('error')}"
+    )
+
+
 def outcome(metrics: Mapping[str, Any], time_limit: float) -> str:
     """success | bad_release | late | no_release (module docstring)."""
     t = metrics.get("release_time_s")
@@ -558,6 +582,7 @@ def run_campaign(
         damper=damper,
         stop_on_release=stop_on_release,
     )
+    preflight(specs[0])
     config = {
         "kind": "campaign",
         "stop_on_release": bool(stop_on_release),
@@ -1341,6 +1366,8 @@ def envelope(
                         **sec,
                     }
                 )
+    for dmp in dampers:  # each damper setting is its own plant
+        preflight(next(sp for sp in specs if sp["damper"] == bool(dmp)))
     fixed = {a: _axis_value(base, a) for a in ENVELOPE_AXES if a not in grid}
     config = {
         "kind": "envelope",
@@ -1415,6 +1442,7 @@ def envelope_table(
                     "p_success": k / n if n else None,
                     "p_ci95": [lo, hi],
                     "bad_releases": sum(r["outcome"] == "bad_release" for r in rr),
+                    "errors": sum(r["outcome"] == "error" for r in rr),
                     "median_time_to_drop_s": _censored_median(t),
                     "median_time_to_drop_successful_s": float(np.median(ok_t))
                     if ok_t.size
@@ -1755,7 +1783,16 @@ def _cli_campaign(args) -> int:
         "entries; no fault is injected in a campaign, so these are false alarms)"
     )
     print(f"wrote {args.out}/report.html, report.json, runs.jsonl")
+    why = crashed(_records(args.out))
+    if why:
+        print(f"campaign: {why}", file=sys.stderr)
+        return 1
     return 0
+
+
+def _records(out: str | Path) -> list[dict[str, Any]]:
+    path = Path(out) / "runs.jsonl"
+    return _read_jsonl(path) if path.is_file() else []
 
 
 def _cli_envelope(args) -> int:
@@ -1779,7 +1816,9 @@ def _cli_envelope(args) -> int:
         print(f"envelope: {exc}", file=sys.stderr)
         return 1
     axes = res["config"]["axes"]
-    print(" ".join(f"{h:>8s}" for h in ["damper", *axes, "P", "med_t"]))
+    errors = any(r.get("errors") for r in res["table"])
+    heads = ["damper", *axes, "P", "med_t"] + (["errors"] if errors else [])
+    print(" ".join(f"{h:>8s}" for h in heads))
     for r in res["table"]:
         med = r["median_time_to_drop_s"]
         print(
@@ -1790,7 +1829,12 @@ def _cli_envelope(args) -> int:
                     f"{r['p_success']:8.2f}",
                     f"{med:8.1f}" if med is not None else f"{'never':>8s}",
                 ]
+                + ([f"{r['errors']:8d}"] if errors else [])
             )
         )
     print(f"wrote {args.out}/envelope.html, envelope.json, envelope_*.png")
+    why = crashed(_records(args.out))
+    if why:
+        print(f"envelope: {why}", file=sys.stderr)
+        return 1
     return 0

@@ -389,3 +389,43 @@ def test_a_crashing_run_is_recorded_not_fatal():
     s = cp.summarize(recs, {"time_limit_s": 0.5, "duration_s": 0.5})
     assert s["counts"]["error"] == 1 and s["success_rate"] == 0.0
     assert s["worst"][0]["k"] == 0
+
+
+def test_a_campaign_whose_runs_cannot_start_is_refused_before_it_starts(tmp_path, capsys):
+    """A bad parameter in the base scenario made every run crash, and the envelope printed
+    P = 0.00 'never' with exit 0 (weather in which nothing drops). Now: refused up front,
+    naming the parameter; crashed runs of a batch that did start are reported with exit 1."""
+    scn, disp = _calm_files(tmp_path)
+    doc = yaml.safe_load(scn.read_text())
+    doc["flight_software"] = {"estimator.nis_star_threshold": "1.0e9"}  # YAML 1.1: a string
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(yaml.safe_dump(doc))
+    for sub in ("campaign", "envelope"):
+        out = tmp_path / sub
+        argv = [sub, "--scenario", str(bad), "--dispersions", str(disp), "--out", str(out)]
+        argv += ["--runs", "2"] if sub == "campaign" else ["--grid", "wind=0", "--damper"]
+        argv += ["--duration", "1", "--quiet"] + (
+            ["--time-limit", "1"] if sub == "envelope" else []
+        )
+        assert _cli(*argv) == 1
+        err = capsys.readouterr().err
+        assert "run 0 cannot start" in err and "estimator.nis_star_threshold" in err, err
+        assert not (out / "runs.jsonl").exists()
+    recs = [
+        {"k": 0, "outcome": "error", "error": "ValueError: L", "time_to_drop_s": None},
+        {"k": 1, "outcome": "success", "time_to_drop_s": 100.0},
+    ]
+    assert cp.crashed(recs) == (
+        "1 of 2 runs CRASHED (outcome 'error', counted as not dropping); first, run 0: "
+        "ValueError: L"
+    )
+    assert cp.crashed(recs[1:]) is None
+    table = cp.envelope_table(
+        [
+            {**r, "point": 0, "damper": True, "success": r["outcome"] == "success", "metrics": {}}
+            for r in recs
+        ],
+        [{"wind": 0.0}],
+        [True],
+    )
+    assert table[0]["errors"] == 1 and table[0]["successes"] == 1
