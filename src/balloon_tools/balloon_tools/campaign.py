@@ -628,6 +628,7 @@ def run_campaign(
     _write_jsonl(out / "runs.jsonl", recs)
     (out / "runs.partial.jsonl").unlink(missing_ok=True)
     summary = summarize(recs, config, wall=wall, workers=workers)
+    summary["crashed"] = crashed(recs)
     write_report(out, recs, config, summary)
     return summary
 
@@ -1407,7 +1408,13 @@ def envelope(
     _write_jsonl(out / "runs.jsonl", recs)
     (out / "runs.partial.jsonl").unlink(missing_ok=True)
     table = envelope_table(recs, points, dampers)
-    result = {"config": config, "table": table, "wall_s": wall, "runs": len(recs)}
+    result = {
+        "config": config,
+        "table": table,
+        "wall_s": wall,
+        "runs": len(recs),
+        "crashed": crashed(recs),
+    }
     (out / "envelope.json").write_text(json.dumps(result, indent=1, default=_json_default))
     _envelope_report(out, result, points)
     return result
@@ -1783,16 +1790,10 @@ def _cli_campaign(args) -> int:
         "entries; no fault is injected in a campaign, so these are false alarms)"
     )
     print(f"wrote {args.out}/report.html, report.json, runs.jsonl")
-    why = crashed(_records(args.out))
-    if why:
-        print(f"campaign: {why}", file=sys.stderr)
+    if s["crashed"]:
+        print(f"campaign: {s['crashed']}", file=sys.stderr)
         return 1
     return 0
-
-
-def _records(out: str | Path) -> list[dict[str, Any]]:
-    path = Path(out) / "runs.jsonl"
-    return _read_jsonl(path) if path.is_file() else []
 
 
 def _cli_envelope(args) -> int:
@@ -1833,8 +1834,7 @@ def _cli_envelope(args) -> int:
             )
         )
     print(f"wrote {args.out}/envelope.html, envelope.json, envelope_*.png")
-    why = crashed(_records(args.out))
-    if why:
-        print(f"envelope: {why}", file=sys.stderr)
+    if res["crashed"]:
+        print(f"envelope: {res['crashed']}", file=sys.stderr)
         return 1
     return 0

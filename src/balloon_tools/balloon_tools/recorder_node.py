@@ -46,6 +46,8 @@ from functools import partial
 from pathlib import Path
 from typing import Any
 
+from balloon_common import topics
+
 __all__ = ["Recorder", "main"]
 
 EXIT_EXISTS = 2
@@ -53,10 +55,10 @@ DECISION_TOPICS = ("/drop/release", "/plant/release_truth")
 #: TRANSIENT_LOCAL by contract too (balloon_common.qos.OUTPUT_QOS): the flight software's outputs
 LATCHED_TOPICS = (
     *DECISION_TOPICS,
-    "/actuator/command",
-    "/estimator/state",
-    "/controller/status",
-    "/drop/status",
+    topics.ACTUATOR_COMMAND,
+    topics.ESTIMATOR_STATE,
+    topics.CONTROLLER_STATUS,
+    topics.DROP_STATUS,
 )
 DEFAULT_EXCLUDE = ["/rosout", "/parameter_events"]
 
