@@ -48,6 +48,11 @@ def main() -> int:
         type=int,
         help="run the control chain SCHED_FIFO at this priority (sil.sh --rt-priority)",
     )
+    ap.add_argument(
+        "--composed",
+        action="store_true",
+        help="plant, sensors and controller in one process (sil.sh --composed)",
+    )
     a = ap.parse_args()
 
     import rclpy
@@ -102,6 +107,7 @@ def main() -> int:
             str(out),
             "--no-analysis",
             *(["--rt-priority", str(a.rt_priority)] if a.rt_priority else []),
+            *(["--composed"] if a.composed else []),
         ],
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,

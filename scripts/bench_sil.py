@@ -29,15 +29,19 @@ import psutil
 
 ROOT = Path(__file__).resolve().parents[1]
 _NODE = re.compile(r"__node:=(\w+)")
+_PLANT_READY = re.compile(r"READY: (lock-step|real-time) run")
 
 
 def _node_procs(root: psutil.Process) -> dict[str, psutil.Process]:
     out = {}
     for p in root.children(recursive=True):
         try:
-            m = _NODE.search(" ".join(p.cmdline()))
+            cmd = " ".join(p.cmdline())
         except psutil.Error:
             continue
+        m = _NODE.search(cmd)
+        if m is None and "chain_node" in cmd and "--plant-params" in cmd:
+            out["chain"] = p  # scripts/sil.sh --composed: plant, sensors, controller
         if m:
             out[m.group(1)] = p
     return out
@@ -87,7 +91,8 @@ def main() -> int:
     while sil.poll() is None:
         procs.update(_node_procs(root))
         text = plant_log.read_text() if plant_log.exists() else ""
-        if not flying and "READY" in text:
+        # the plant's own READY (a composed chain's log has the other nodes' too)
+        if not flying and _PLANT_READY.search(text):
             flying = True
             t_fly = time.monotonic()
             start = {n: c for n, p in procs.items() if (c := _cpu(p)) is not None}

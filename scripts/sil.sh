@@ -11,6 +11,10 @@
 #   --realtime             pace with the wall clock instead of lock-step (the default)
 #   --separate-sensors     star tracker, encoder and IMU as three processes (default: one
 #                          sensors node hosting the three models; the same measurements)
+#   --composed             plant, sensors and controller nodes composed in ONE process
+#                          (`chain_node`, one executor; intra-process DDS delivery): the same
+#                          topics, messages and results, faster; recorder and arbiter stay
+#                          separate. logs/plant.log, sensors.log, controller.log -> chain.log
 #   --stop-on-release      end the flight at the arbiter's release (the plant stops within a
 #                          few ticks of it: the arbiter is outside the lock-step loop)
 #   --rt-priority N        run plant, sensor and controller nodes SCHED_FIFO at priority N (1-99;
@@ -29,7 +33,7 @@ ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 usage() { sed -n '2,25p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//'; }
 die() { echo "sil.sh: $*" >&2; exit 2; }
 
-SCENARIO=nominal DURATION="" SEED=1 PARAMS="" DAMPER="" PERFECT=0 REALTIME=0 OUT="" DOMAIN="" ANALYSIS=1 RTPRIO="" SEPARATE=0 STOPREL=0
+SCENARIO=nominal DURATION="" SEED=1 PARAMS="" DAMPER="" PERFECT=0 REALTIME=0 OUT="" DOMAIN="" ANALYSIS=1 RTPRIO="" SEPARATE=0 STOPREL=0 COMPOSED=0
 while [ $# -gt 0 ]; do
   case "$1" in
     --scenario) [ $# -ge 2 ] || die "--scenario needs a value"; SCENARIO="$2"; shift 2 ;;
@@ -41,6 +45,7 @@ while [ $# -gt 0 ]; do
     --perfect-sensors) PERFECT=1; shift ;;
     --realtime) REALTIME=1; shift ;;
     --separate-sensors) SEPARATE=1; shift ;;
+    --composed) COMPOSED=1; shift ;;
     --stop-on-release) STOPREL=1; shift ;;
     --rt-priority) [ $# -ge 2 ] || die "--rt-priority needs a value"; RTPRIO="$2"; shift 2 ;;
     --out) [ $# -ge 2 ] || die "--out needs a value"; OUT="$2"; shift 2 ;;
@@ -97,6 +102,12 @@ cfg=(balloon sil-config --scenario "$SCENARIO" --seed "$SEED" --out "$OUT/params
 [ "$STOPREL" = 1 ] && cfg+=(--stop-on-release)
 "${cfg[@]}" > "$OUT/logs/sil-config.log" 2>&1 || { cat "$OUT/logs/sil-config.log" >&2; die "invalid configuration (see above)"; }
 read -r -a NODES < "$OUT/params/nodes.txt"   # start order, written by sil-config
+if [ "$COMPOSED" = 1 ]; then
+  [ "$SEPARATE" = 0 ] || die "--composed and --separate-sensors exclude each other"
+  # the chain process stands for the plant (it owns the clock and ends the run)
+  kept=(); for n in "${NODES[@]}"; do case "$n" in sensors|controller) ;; *) kept+=("$n") ;; esac; done
+  NODES=("${kept[@]}")
+fi
 
 declare -A PID=()
 exe_of() {  # node name -> executable
@@ -122,14 +133,25 @@ start_node() {
     plant|sensors|star_tracker|encoder|imu|controller) [ -n "$RTPRIO" ] && prio=(chrt -f "$RTPRIO") ;;
   esac
   # own process group (setsid) so that a signal reaches the node and nothing else
-  setsid "${prio[@]}" "$exe" --ros-args --params-file "$OUT/params/$name.yaml" -r __node:="$name" \
-    > "$OUT/logs/$name.log" 2>&1 &
+  if [ "$name" = plant ] && [ "$COMPOSED" = 1 ]; then
+    exe="$ROOT/install/balloon_tools/bin/chain_node"
+    [ -x "$exe" ] || die "node executable $exe is missing: run scripts/setup.sh"
+    local n; for n in plant sensors controller; do ln -sfn chain.log "$OUT/logs/$n.log"; done
+    setsid "${prio[@]}" "$exe" --plant-params "$OUT/params/plant.yaml" \
+      --sensors-params "$OUT/params/sensors.yaml" --controller-params "$OUT/params/controller.yaml" \
+      > "$OUT/logs/chain.log" 2>&1 &
+  else
+    setsid "${prio[@]}" "$exe" --ros-args --params-file "$OUT/params/$name.yaml" -r __node:="$name" \
+      > "$OUT/logs/$name.log" 2>&1 &
+  fi
   PID[$name]=$!
 }
 
 wait_ready() {  # name timeout_s: wait for the READY line of a node, fail if it dies
-  local name="$1" timeout="$2" t0=$SECONDS
-  while ! grep -q "READY" "$OUT/logs/$name.log" 2>/dev/null; do
+  local name="$1" timeout="$2" t0=$SECONDS pat="READY"
+  # the plant's own line (a composed chain's log also has the sensors' and controller's)
+  [ "$name" = plant ] && pat="READY: \(lock-step\|real-time\) run"
+  while ! grep -q "$pat" "$OUT/logs/$name.log" 2>/dev/null; do
     if ! kill -0 "${PID[$name]}" 2>/dev/null; then
       echo "sil.sh: node '$name' died during start-up; its log:" >&2
       tail -n 20 "$OUT/logs/$name.log" >&2

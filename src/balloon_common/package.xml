@@ -9,6 +9,9 @@
   <exec_depend>rclpy</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <test_depend>python3-pytest</test_depend>
+  <test_depend>balloon_msgs</test_depend>
+  <test_depend>sensor_msgs</test_depend>
+  <test_depend>rosgraph_msgs</test_depend>
   <export>
     <build_type>ament_python</build_type>
   </export>

@@ -27,6 +27,7 @@ setup(
         "console_scripts": [
             "balloon = balloon_tools.cli:main",
             "recorder_node = balloon_tools.recorder_node:main",
+            "chain_node = balloon_tools.chain_node:main",
         ],
     },
 )

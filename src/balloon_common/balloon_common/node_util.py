@@ -50,14 +50,17 @@ class LeanExecutor(Executor):
     ``spin_once(timeout_sec > 0)`` and executes ONE callback per wait. In the lock-stepped graph
     that machinery cost more CPU than the nodes' own work (docs/architecture.md, "Speed").
 
-    This executor keeps the ``rcl`` wait set (rebuilt only when the nodes' entities change), and
+    This executor keeps the ``rcl`` wait set (rebuilt only when the nodes' entities change:
+    rclpy calls :meth:`wake` on every creation or destruction, and on add/remove of a node), and
     after each wait runs every ready entity: expired timers, then every message waiting on each
     ready subscription, in arrival order per subscription (order across subscriptions is not
     defined, as with any executor), services, clients, QoS events and guard conditions. Parameter
     services, QoS event callbacks and sim-time ``/clock`` handling therefore work as usual.
-    QoS events (incompatible QoS or type: rare, at discovery) join the wait set only every
-    ``event_period`` wall seconds, since each costs as much as a subscription per wait; a
-    waiting spin then wakes at least that often to look at them.
+    QoS events (incompatible QoS or type: rare, at discovery) and services (the nodes'
+    parameter services: a user's ``ros2 param get``) join the wait set only every
+    ``event_period`` wall seconds, since each costs as much as a subscription per wait (a
+    composed process has ~20 services); a waiting spin then wakes at least that often to look
+    at them, and a service request is answered within ``event_period``.
     Limits: synchronous callbacks only (no coroutines), callback groups are not consulted (one
     thread: nothing runs concurrently), tasks from ``create_task`` are not run.
     """
@@ -75,6 +78,20 @@ class LeanExecutor(Executor):
         self._guards: list[Any] = []
         self._events: list[Any] = []
         self._next_events = 0.0
+        self._dirty = True  # entities may have changed: look again before the next wait
+
+    def wake(self) -> None:
+        """rclpy calls this when a node of this executor creates or destroys an entity."""
+        self._dirty = True
+        super().wake()
+
+    def add_node(self, node: Node) -> bool:
+        self._dirty = True
+        return super().add_node(node)
+
+    def remove_node(self, node: Node) -> None:
+        self._dirty = True
+        super().remove_node(node)
 
     def _rebuild(self, nodes: list[Node]) -> None:
         subs, timers, services, clients, guards, events = [], [], [], [], [], []
@@ -119,15 +136,15 @@ class LeanExecutor(Executor):
         """Wait up to ``timeout_sec`` (None: forever) and run everything that became ready."""
         if self._is_shutdown:
             return
-        self._rebuild(self.get_nodes())
+        if self._dirty or self._ws is None:
+            self._dirty = False  # first: a wake() during the rebuild marks it again
+            self._rebuild(self.get_nodes())
         ws = self._ws
         ws.clear_entities()
         for entry in self._subs:
             ws.add_subscription(entry[1])
         for tmr in self._timers:
             ws.add_timer(tmr.handle)
-        for srv in self._services:
-            ws.add_service(srv.handle)
         for cli in self._clients:
             ws.add_client(cli.handle)
         for g in self._guards:
@@ -136,13 +153,16 @@ class LeanExecutor(Executor):
         ws.add_guard_condition(self._sigint_gc.handle)
         timeout_ns = timeout_sec_to_nsec(timeout_sec)
         events = ()
-        if self._events:
+        services = ()
+        if self._events or self._services:
             now = time.monotonic()
             if now >= self._next_events:
-                events = self._events
+                events, services = self._events, self._services
                 self._next_events = now + self.event_period
                 for w in events:
                     w.add_to_wait_set(ws)
+                for srv in services:
+                    ws.add_service(srv.handle)
             else:
                 wake_ns = int((self._next_events - now) * 1e9) + 1
                 timeout_ns = wake_ns if timeout_ns < 0 else min(timeout_ns, wake_ns)
@@ -166,9 +186,9 @@ class LeanExecutor(Executor):
                         callback(taken[0])
                     else:
                         callback(*taken)
-        if self._services:
+        if services:
             ready = ws.get_ready_entities("service")
-            for srv in self._services:
+            for srv in services:
                 if srv.handle.pointer in ready:
                     _run_sync(self._take_service(srv))
         if self._clients:

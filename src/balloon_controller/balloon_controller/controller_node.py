@@ -35,6 +35,7 @@ from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import Imu
 
 from balloon_common import topics
+from balloon_common.cdr import checked_writer
 from balloon_common.node_util import run_node, sec_to_stamp
 from balloon_common.qos import DATA_QOS, OUTPUT_QOS
 from balloon_msgs.msg import (
@@ -81,11 +82,8 @@ def plant_state_to_q(msg: PlantState, damper: bool) -> tuple[np.ndarray, np.ndar
     return np.array(q, float), np.array(qd, float)
 
 
-def estimate_to_msg(est, seq: int) -> EstimatorState:
-    m = EstimatorState()
-    m.header.stamp = sec_to_stamp(est.t)
-    m.header.frame_id = "payload"
-    m.seq = seq
+def _estimate_parts(est) -> tuple[list[str], list[float], list[float]]:
+    """Names, state and row-major block-diagonal covariance (pitch then roll) of an estimate."""
     names, x, blocks = [], [], []
     for ax in ("pitch", "roll"):
         names += list(est.names[ax])
@@ -98,9 +96,15 @@ def estimate_to_msg(est, seq: int) -> EstimatorState:
         k = b.shape[0]
         P[i : i + k, i : i + k] = b
         i += k
-    m.names = names
-    m.x = x
-    m.covariance = [float(v) for v in P.ravel()]
+    return names, x, P.ravel().tolist()
+
+
+def estimate_to_msg(est, seq: int) -> EstimatorState:
+    m = EstimatorState()
+    m.header.stamp = sec_to_stamp(est.t)
+    m.header.frame_id = "payload"
+    m.seq = seq
+    m.names, m.x, m.covariance = _estimate_parts(est)
     m.capsule_tilt = float(est.tilt)
     m.capsule_tilt_sigma = float(est.tilt_sigma)
     m.capsule_tilt_rate = float(est.tilt_rate)
@@ -109,6 +113,48 @@ def estimate_to_msg(est, seq: int) -> EstimatorState:
     m.valid = bool(est.valid)
     m.reason = est.reason
     return m
+
+
+class _Writers:
+    """CDR writers (balloon_common.cdr) of one message type, one per value of its strings
+    (a status reason, ...): built and self-checked on first use; None = publish messages."""
+
+    _LIMIT = 64  # distinct string sets kept (reasons carry numbers: bounded, then rebuilt)
+
+    def __init__(self, make, warn) -> None:
+        self._make, self._warn = make, warn
+        self._w: dict[tuple, Any] = {}
+
+    def get(self, key: tuple):
+        try:
+            return self._w[key]
+        except KeyError:
+            if len(self._w) >= self._LIMIT:
+                self._w.clear()
+            w = self._w[key] = checked_writer(self._make(*key), self._warn)
+            return w
+
+
+def _est_template(names: tuple, reason: str) -> EstimatorState:
+    m = EstimatorState()
+    m.header.frame_id = "payload"
+    m.names = list(names)
+    m.x = [0.0] * len(names)
+    m.covariance = [0.0] * len(names) ** 2
+    m.reason = reason
+    return m
+
+
+def _status_template(reason: str, gains_id: str, late: tuple) -> ControllerStatus:
+    s = ControllerStatus()
+    s.reason, s.gains_id, s.late_inputs = reason, gains_id, list(late)
+    return s
+
+
+def _command_template() -> ActuatorCommand:
+    c = ActuatorCommand()
+    c.header.frame_id = "payload"
+    return c
 
 
 _IMU_GYRO = {"<": struct.Struct("<12d"), ">": struct.Struct(">12d")}
@@ -210,6 +256,10 @@ class ControllerNode(Node):
         self.last_act: ActuatorState | None = None
         self.first_seen: dict[int, float] = {}  # real time: tick -> wall time of its 1st input
         self.n_late = 0
+        warn = self.get_logger().warn
+        self._w_cmd = _Writers(_command_template, warn)
+        self._w_est = _Writers(_est_template, warn)
+        self._w_status = _Writers(_status_template, warn)
         self.pub_cmd = self.create_publisher(ActuatorCommand, topics.ACTUATOR_COMMAND, OUTPUT_QOS)
         self.pub_est = self.create_publisher(EstimatorState, topics.ESTIMATOR_STATE, OUTPUT_QOS)
         self.pub_status = self.create_publisher(
@@ -462,37 +512,116 @@ class ControllerNode(Node):
             )
             if stamps:
                 self.newest_stamp = max(self.newest_stamp, max(stamps))
-            feed_canonical(self.est, buf["imu"], buf["encoder"], buf["star"], t, delta, delta_dot)
+            self._feed(buf, t, delta, delta_dot)
         est = self.est.estimate(t)
         cmd = self.ctl.tick(t, est, delta, delta_dot)
         self.est.set_command(t, cmd.u)
-        stamp = sec_to_stamp(t)
-        c = ActuatorCommand()
-        c.header.stamp = stamp
-        c.header.frame_id = "payload"
-        c.seq = self.seq["cmd"]
-        c.u = [float(v) for v in cmd.u]
-        c.delta_target = [float(v) for v in cmd.delta_target]
-        c.mode = int(cmd.mode)
-        c.source_stamp = sec_to_stamp(self.newest_stamp if math.isfinite(self.newest_stamp) else t)
-        self.pub_cmd.publish(c)
+        self._publish(t, est, cmd, late)
+
+    def _feed(self, buf: dict[str, list], t: float, delta, delta_dot) -> None:
+        """A tick's inputs into the estimator in the canonical order: as the in-process runner,
+        :meth:`Estimator.feed_block` (one compiled program per axis; bit for bit
+        :func:`feed_canonical`, ``test_estimator_batch.py``) when every gyro sample carries the
+        same variance; else :func:`feed_canonical`, sample by sample."""
+        imus = sorted(buf["imu"], key=lambda m: (m[0], m[1]))
+        var0 = imus[0][3] if imus else None
+        if var0 is not None and all(
+            m[3] is not None and m[3].tolist() == var0.tolist() for m in imus
+        ):
+            self.est.feed_block(
+                t,
+                [m[0] for m in imus],
+                np.array([m[2] for m in imus], dtype=float),
+                var0,
+                buf["encoder"],
+                buf["star"],
+                delta,
+                delta_dot,
+            )
+            return
+        feed_canonical(self.est, imus, buf["encoder"], buf["star"], t, delta, delta_dot)
+
+    def _publish(self, t: float, est, cmd, late: list[str] | None) -> None:
+        """/actuator/command, /estimator/state and /controller/status of tick t (CDR bytes
+        through the writers, message objects when a writer is unavailable)."""
+        sec, nanosec = divmod(round(t * 1e9), 1_000_000_000)
+        src = self.newest_stamp if math.isfinite(self.newest_stamp) else t
+        src_sec, src_ns = divmod(round(src * 1e9), 1_000_000_000)
+        u = [float(v) for v in cmd.u]
+        target = [float(v) for v in cmd.delta_target]
+        w = self._w_cmd.get(())
+        if w is not None:
+            self.pub_cmd.publish(
+                w.pack((sec, nanosec, self.seq["cmd"], *u, *target, int(cmd.mode), src_sec, src_ns))
+            )
+        else:
+            c = ActuatorCommand()
+            c.header.stamp = sec_to_stamp(t)
+            c.header.frame_id = "payload"
+            c.seq = self.seq["cmd"]
+            c.u = u
+            c.delta_target = target
+            c.mode = int(cmd.mode)
+            c.source_stamp = sec_to_stamp(src)
+            self.pub_cmd.publish(c)
         self.seq["cmd"] += 1
-        self.pub_est.publish(estimate_to_msg(est, self.seq["est"]))
+        names, x, cov = _estimate_parts(est)
+        w = self._w_est.get((tuple(names), est.reason))
+        if w is not None:
+            self.pub_est.publish(
+                w.pack(
+                    (
+                        sec,
+                        nanosec,
+                        self.seq["est"],
+                        *x,
+                        *cov,
+                        float(est.tilt),
+                        float(est.tilt_sigma),
+                        float(est.tilt_rate),
+                        float(est.tilt_rate_sigma),
+                        bool(est.perfect_measurement),
+                        bool(est.valid),
+                    )
+                )
+            )
+        else:
+            self.pub_est.publish(estimate_to_msg(est, self.seq["est"]))
         self.seq["est"] += 1
-        s = ControllerStatus()
-        s.header.stamp = stamp
-        s.seq = self.seq["status"]
-        s.mode = int(cmd.mode)
-        s.reason = cmd.reason
         ages = est.ages or {}
-        s.star_tracker_age = float(ages.get("star", math.inf))
-        s.imu_age = float(ages.get("imu", math.inf))
-        s.encoder_age = float(ages.get("encoder", math.inf))
-        s.perfect_measurement = bool(self.perfect)
-        s.gains_id = self.gains.gains_id
-        s.inputs_late = bool(late)
-        s.late_inputs = list(late or [])
-        self.pub_status.publish(s)
+        age = (
+            float(ages.get("star", math.inf)),
+            float(ages.get("imu", math.inf)),
+            float(ages.get("encoder", math.inf)),
+        )
+        late_l = list(late or [])
+        w = self._w_status.get((cmd.reason, self.gains.gains_id, tuple(late_l)))
+        if w is not None:
+            self.pub_status.publish(
+                w.pack(
+                    (
+                        sec,
+                        nanosec,
+                        self.seq["status"],
+                        int(cmd.mode),
+                        *age,
+                        bool(self.perfect),
+                        bool(late),
+                    )
+                )
+            )
+        else:
+            s = ControllerStatus()
+            s.header.stamp = sec_to_stamp(t)
+            s.seq = self.seq["status"]
+            s.mode = int(cmd.mode)
+            s.reason = cmd.reason
+            s.star_tracker_age, s.imu_age, s.encoder_age = age
+            s.perfect_measurement = bool(self.perfect)
+            s.gains_id = self.gains.gains_id
+            s.inputs_late = bool(late)
+            s.late_inputs = late_l
+            self.pub_status.publish(s)
         self.seq["status"] += 1
 
 

@@ -23,12 +23,14 @@ from array import array
 from collections import OrderedDict
 
 import numpy as np
+from builtin_interfaces.msg import Time
 from geometry_msgs.msg import Quaternion, Vector3
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 
 from balloon_common import topics
+from balloon_common.cdr import checked_writer
 from balloon_common.node_util import (
     LeanExecutor,
     refuse_unknown_parameters,
@@ -107,8 +109,8 @@ class _TruthRow:
 class PlantNode(Node):
     """Plant simulator node (see module docstring)."""
 
-    def __init__(self) -> None:
-        super().__init__("plant")
+    def __init__(self, **kwargs) -> None:
+        super().__init__("plant", **kwargs)
         physics = {}
         for name, spec in PARAM_SPECS.items():
             desc = ParameterDescriptor(
@@ -177,6 +179,7 @@ class PlantNode(Node):
         self.pub_act = self.create_publisher(ActuatorState, topics.ACTUATOR_STATE, DATA_QOS)
         self.pub_dist = self.create_publisher(DisturbanceTruth, topics.DISTURBANCE_TRUTH, DATA_QOS)
         self.pub_rel = self.create_publisher(ReleaseTruth, topics.RELEASE_TRUTH, DECISION_QOS)
+        self._writers()
         self.sub_cmd = self.create_subscription(
             ActuatorCommand, topics.ACTUATOR_COMMAND, self._on_cmd, DATA_QOS
         )
@@ -208,6 +211,8 @@ class PlantNode(Node):
             self.get_logger().error(f"release stamped step {k} is outside the truth history")
             return
         tilt, rate, quat, omega, delta = self.history[k]
+        quat = Quaternion(x=quat[0], y=quat[1], z=quat[2], w=quat[3])
+        omega = _vec(omega)
         lim_t, lim_r = math.radians(0.5), math.radians(0.1)
         out = ReleaseTruth()
         out.header.stamp = sec_to_stamp(k * self.params.dt_plant)
@@ -231,46 +236,84 @@ class PlantNode(Node):
             self.stop_requested = True
 
     # -- publishing --------------------------------------------------------------------------
-    def _state(self, tr) -> PlantState:
-        """The PlantState of the current step from its truth ``tr``; its sensor-truth row is
-        appended to the pending /plant/sensor_truth."""
+    def _writers(self) -> None:
+        """CDR writers of the per-step and per-tick topics (balloon_common.cdr; None: publish
+        message objects). /plant/sensor_truth has one per row count (1 at t = 0 and in real
+        time, the steps of a control period after)."""
+        warn = self.get_logger().warn
+        tmpl = PlantState()
+        tmpl.header.frame_id = "world"
+        self._w_state = checked_writer(tmpl, warn)
+        a = ActuatorState()
+        a.header.frame_id = "payload"
+        self._w_act = checked_writer(a, warn)
+        d = DisturbanceTruth()
+        d.header.frame_id = "world"
+        self._w_dist = checked_writer(d, warn)
+        self._w_clock = checked_writer(Clock(), warn)
+        self._w_truth: dict[int, object] = {}
+
+    def _truth_writer(self, n: int):
+        if n not in self._w_truth:
+            st = SensorTruth()
+            st.header.frame_id = "world"
+            st.orientation_p = array("d", [0.0] * (4 * n))
+            st.omega_p = array("d", [0.0] * (3 * n))
+            st.specific_force_imu = array("d", [0.0] * (3 * n))
+            st.tether_to_payload = array("d", [0.0] * (2 * n))
+            self._w_truth[n] = checked_writer(st, self.get_logger().warn)
+        return self._w_truth[n]
+
+    def _state(self, tr) -> tuple:
+        """The /plant/state of the current step from its truth ``tr`` (CDR bytes, or a message
+        when no writer) and its history entry; its sensor-truth row is appended to the
+        pending /plant/sensor_truth."""
+        sec, nanosec = divmod(round(self.step * self.params.dt_plant * 1e9), 1_000_000_000)
+        seq = self.seq["state"]
+        self.seq["state"] += 1
+        n = self.plant.nq
+        q, qd = tr.q.tolist(), tr.qd.tolist()
+        quat = rotation_to_quaternion(tr.C_PI)
+        omega = tr.omega_P.tolist()
+        sf = tr.specific_force_P.tolist()
+        enc = tr.encoder.tolist()
+        xi = (q[13], q[14]) if n == 15 else (0.0, 0.0)
+        xid = (qd[13], qd[14]) if n == 15 else (0.0, 0.0)
+        tilt, rate = float(tr.tilt), float(tr.tilt_rate)
+        if self._st_first is None:
+            self._st_first = self.step
+        sq, so, sf_rows, se = self._st
+        sq.extend(quat)
+        so.extend(omega)
+        sf_rows.extend(sf)
+        se.extend(enc)
+        values = (sec, nanosec, seq, *q[:13], *qd[:13], n == 15, *xi, *xid, *quat, *omega,
+                  *sf, *enc, tilt, rate, float(tr.energy))  # fmt: skip
+        hist = (tilt, rate, quat, omega, (q[11], q[12]))
+        if self._w_state is not None:
+            return self._w_state.pack(values), hist
         m = PlantState()
         m.header.stamp = sec_to_stamp(self.step * self.params.dt_plant)
         m.header.frame_id = "world"
-        m.seq = self.seq["state"]
-        self.seq["state"] += 1
-        n = self.plant.nq
-        q, qd = tr.q, tr.qd
+        m.seq = seq
         (m.x_i, m.y_i, m.z_i, m.phi_b, m.theta_b, m.psi_b, m.phi_t, m.theta_t, m.phi_p,
-         m.theta_p, m.psi_p, m.delta_1, m.delta_2) = (float(v) for v in q[:13])  # fmt: skip
+         m.theta_p, m.psi_p, m.delta_1, m.delta_2) = q[:13]  # fmt: skip
         (m.x_i_dot, m.y_i_dot, m.z_i_dot, m.phi_b_dot, m.theta_b_dot, m.psi_b_dot, m.phi_t_dot,
          m.theta_t_dot, m.phi_p_dot, m.theta_p_dot, m.psi_p_dot, m.delta_1_dot,
-         m.delta_2_dot) = (float(v) for v in qd[:13])  # fmt: skip
+         m.delta_2_dot) = qd[:13]  # fmt: skip
         m.damper_fitted = n == 15
-        if n == 15:
-            m.xi = [float(q[13]), float(q[14])]
-            m.xi_dot = [float(qd[13]), float(qd[14])]
-        quat = rotation_to_quaternion(tr.C_PI)
+        m.xi, m.xi_dot = list(xi), list(xid)
         m.orientation_p = Quaternion(x=quat[0], y=quat[1], z=quat[2], w=quat[3])
-        m.omega_p = _vec(tr.omega_P)
-        m.specific_force_imu = _vec(tr.specific_force_P)
-        m.tether_to_payload = [float(tr.encoder[0]), float(tr.encoder[1])]
-        m.capsule_tilt = float(tr.tilt)
-        m.capsule_tilt_rate = float(tr.tilt_rate)
-        m.energy = float(tr.energy)
-        if self._st_first is None:
-            self._st_first = self.step
-        sq, so, sf, se = self._st
-        sq.extend((m.orientation_p.x, m.orientation_p.y, m.orientation_p.z, m.orientation_p.w))
-        so.extend((m.omega_p.x, m.omega_p.y, m.omega_p.z))
-        sf.extend((m.specific_force_imu.x, m.specific_force_imu.y, m.specific_force_imu.z))
-        se.extend(m.tether_to_payload)
-        return m
+        m.omega_p = _vec(omega)
+        m.specific_force_imu = _vec(sf)
+        m.tether_to_payload = enc
+        m.capsule_tilt, m.capsule_tilt_rate, m.energy = tilt, rate, float(tr.energy)
+        return m, hist
 
     def stage_step(self, tr) -> None:
         """Lock-step: build the state of the current (not a tick) step from its truth ``tr``
         now; it is published by the next :meth:`publish_step`, after the sensor truth."""
-        self._staged.append(self._state(tr))
+        self._staged.append(self._state(tr)[0])
 
     def publish_step(self, tr=None) -> None:
         """Publish /plant/state for the current step (``tr``: its truth, a
@@ -283,70 +326,119 @@ class PlantNode(Node):
         plant publishes the rest), then the staged states of the period, /clock, this step's
         state and the tick's other topics (the recorder stamps each message with the last
         /clock it had: a step's state is stamped by the clock of its own period)."""
-        stamp = sec_to_stamp(self.step * self.params.dt_plant)
+        sec, nanosec = divmod(round(self.step * self.params.dt_plant * 1e9), 1_000_000_000)
         tick = self.step % self.steps_per_tick == 0
         if tr is None:
             tr, self._tick_truth = self._tick_truth, None
-        m = self._state(self.plant.truth() if tr is None else tr)
+        m, hist = self._state(self.plant.truth() if tr is None else tr)
         if tick or self.cfg["realtime"]:
-            self._publish_sensor_truth(stamp)
+            self._publish_sensor_truth(sec, nanosec)
         for staged in self._staged:
             self.pub_state.publish(staged)
         self._staged.clear()
         if tick:
             # /clock at the control rate, for sim-time consumers outside the loop (the recorder
             # stamps the bag with it); the graph's nodes time their work by message stamps.
-            self.pub_clock.publish(Clock(clock=stamp))
+            w = self._w_clock
+            self.pub_clock.publish(
+                w.pack((sec, nanosec)) if w else Clock(clock=Time(sec=sec, nanosec=nanosec))
+            )
         self.pub_state.publish(m)
         if not tick:
             return
-        q = (m.delta_1, m.delta_2)
-        self.history[self.step] = (m.capsule_tilt, m.capsule_tilt_rate, m.orientation_p,
-                                   m.omega_p, q)  # fmt: skip
+        self.history[self.step] = hist
         while len(self.history) > _TRUTH_HISTORY:
             self.history.popitem(last=False)
         act = self.plant.actuator_state()
-        a = ActuatorState()
-        a.header.stamp = stamp
-        a.header.frame_id = "payload"
-        a.seq = self.seq["act"]
+        seq = self.seq["act"]
         self.seq["act"] += 1
-        a.delta = [float(v) for v in act.delta]
-        a.delta_dot = [float(v) for v in act.delta_dot]
-        a.u_applied = [float(v) / self.params.K_delta for v in act.accel]
-        a.at_position_limit = [bool(v) for v in act.at_stop]
-        a.at_rate_limit = [bool(v) for v in act.rate_limited]
-        self.pub_act.publish(a)
+        kd = self.params.K_delta
+        delta, delta_dot = act.delta.tolist(), act.delta_dot.tolist()
+        u_applied = [v / kd for v in act.accel.tolist()]
+        at_stop = [bool(v) for v in act.at_stop.tolist()]
+        rate_lim = [bool(v) for v in act.rate_limited.tolist()]
+        if self._w_act is not None:
+            self.pub_act.publish(
+                self._w_act.pack(
+                    (sec, nanosec, seq, *delta, *delta_dot, *u_applied, *at_stop, *rate_lim)
+                )
+            )
+        else:
+            a = ActuatorState()
+            a.header.stamp = Time(sec=sec, nanosec=nanosec)
+            a.header.frame_id = "payload"
+            a.seq = seq
+            a.delta, a.delta_dot, a.u_applied = delta, delta_dot, u_applied
+            a.at_position_limit, a.at_rate_limit = at_stop, rate_lim
+            self.pub_act.publish(a)
         dist = self.plant.disturbance_truth()
-        d = DisturbanceTruth()
-        d.header.stamp = stamp
-        d.header.frame_id = "world"
-        d.seq = self.seq["dist"]
+        seq = self.seq["dist"]
         self.seq["dist"] += 1
-        d.wind = _vec(dist.wind_I)
-        d.wind_accel = _vec(dist.wind_accel_I)
-        d.gravity_wave = Vector3(x=0.0, y=0.0, z=float(dist.gw_vel))
-        d.drag_force = _vec(dist.drag_I)
-        d.air_density = float(dist.density)
-        d.air_density_gradient = -float(dist.density) / self.plant.atm.H_rho
+        rho = float(dist.density)
+        vals = (
+            sec,
+            nanosec,
+            seq,
+            *dist.wind_I.tolist(),
+            *dist.wind_accel_I.tolist(),
+            0.0,
+            0.0,
+            float(dist.gw_vel),
+            *dist.drag_I.tolist(),
+            rho,
+            -rho / self.plant.atm.H_rho,
+        )
+        if self._w_dist is not None:
+            self.pub_dist.publish(self._w_dist.pack(vals))
+            return
+        d = DisturbanceTruth()
+        d.header.stamp = Time(sec=sec, nanosec=nanosec)
+        d.header.frame_id = "world"
+        d.seq = seq
+        d.wind = _vec(vals[3:6])
+        d.wind_accel = _vec(vals[6:9])
+        d.gravity_wave = _vec(vals[9:12])
+        d.drag_force = _vec(vals[12:15])
+        d.air_density, d.air_density_gradient = vals[15], vals[16]
         self.pub_dist.publish(d)
 
-    def _publish_sensor_truth(self, stamp) -> None:
+    def _publish_sensor_truth(self, sec: int, nanosec: int) -> None:
         """/plant/sensor_truth: the rows collected since the last tick, in one message."""
         sq, so, sf, se = self._st
-        st = SensorTruth()
-        st.header.stamp = stamp
-        st.header.frame_id = "world"
-        st.seq = self.seq["truth"]
+        n = len(so) // 3
+        seq = self.seq["truth"]
         self.seq["truth"] += 1
-        st.first_step = int(self._st_first)
-        st.dt_plant = float(self.params.dt_plant)
-        st.n = len(so) // 3
-        st.orientation_p = array("d", sq)
-        st.omega_p = array("d", so)
-        st.specific_force_imu = array("d", sf)
-        st.tether_to_payload = array("d", se)
-        self.pub_truth.publish(st)
+        w = self._truth_writer(n)
+        if w is not None:
+            self.pub_truth.publish(
+                w.pack(
+                    (
+                        sec,
+                        nanosec,
+                        seq,
+                        int(self._st_first),
+                        float(self.params.dt_plant),
+                        n,
+                        *sq,
+                        *so,
+                        *sf,
+                        *se,
+                    )
+                )
+            )
+        else:
+            st = SensorTruth()
+            st.header.stamp = Time(sec=sec, nanosec=nanosec)
+            st.header.frame_id = "world"
+            st.seq = seq
+            st.first_step = int(self._st_first)
+            st.dt_plant = float(self.params.dt_plant)
+            st.n = n
+            st.orientation_p = array("d", sq)
+            st.omega_p = array("d", so)
+            st.specific_force_imu = array("d", sf)
+            st.tether_to_payload = array("d", se)
+            self.pub_truth.publish(st)
         self._st_first = None
         for rows in self._st:
             rows.clear()
@@ -362,19 +454,15 @@ class PlantNode(Node):
         publishes); bit-identical to stepping with ``advance``.
         Real time: step by step, each published when the wall clock reaches it."""
         n, dt = self.steps_per_tick, self.params.dt_plant
-        if self.cfg["realtime"] or n == 1:
+        if self.cfg["realtime"]:
             for _ in range(n):
-                u = self.u
-                if self.cfg["realtime"]:  # the stepper driver's command watchdog (D10)
-                    u, msg = self.watchdog.u(
-                        self.step * dt, self.u, self.plant.actuator_state().delta_dot, dt
-                    )
-                    if msg:
-                        self.get_logger().warn(msg)
-                self.plant.advance(u, dt)
-                self.step += 1
+                self.advance_step()
                 if self.step % n:
                     self.publish_step()
+            return
+        if n == 1:
+            self.plant.advance(self.u, dt)
+            self.step += 1
             return
         batch = self.plant.advance_record(self.u, n * dt, flags_last_step=True)
         for i in range(n - 1):
@@ -382,6 +470,16 @@ class PlantNode(Node):
             self.stage_step(_TruthRow(batch, i))
         self.step += 1
         self._tick_truth = _TruthRow(batch, n - 1)
+
+    def advance_step(self) -> None:
+        """Real time: one plant step with the held command through the stepper driver's
+        command watchdog (D10); the caller publishes it (:meth:`publish_step`)."""
+        dt = self.params.dt_plant
+        u, msg = self.watchdog.u(self.step * dt, self.u, self.plant.actuator_state().delta_dot, dt)
+        if msg:
+            self.get_logger().warn(msg)
+        self.plant.advance(u, dt)
+        self.step += 1
 
     def wait_for_graph(self, executor) -> None:
         """Wait until every endpoint the first lock-step tick depends on is discovered.
@@ -456,22 +554,27 @@ def _run(node: PlantNode, executor) -> int:
         if node.stop_requested:
             break
         if node.cfg["realtime"]:
-            target = wall0 + node.step * node.params.dt_plant / node.cfg["realtime_factor"]
+            # every plant step at its own wall time: step k+1 (state at t_k+1) is computed and
+            # published when the wall clock reaches t_k+1; commands that arrived meanwhile hold
+            # from that step on (zero-order hold at the plant rate)
+            target = wall0 + (node.step + 1) * node.params.dt_plant / node.cfg["realtime_factor"]
             while (now := time.monotonic()) < target:
                 executor.spin_once(timeout_sec=target - now)
             executor.spin_once(timeout_sec=0)
-        else:
-            deadline = time.monotonic() + node.cfg["command_timeout"]
-            while node.step not in node.commands:
-                executor.spin_once(timeout_sec=0.5)
-                if time.monotonic() > deadline:
-                    log.error(
-                        f"lock-step: no {topics.ACTUATOR_COMMAND} for t = "
-                        f"{node.step * node.params.dt_plant:.3f} s within "
-                        f"{node.cfg['command_timeout']} s: the controller is silent; stopping"
-                    )
-                    return 3
-            node.u = node.commands.pop(node.step)
+            node.advance_step()
+            node.publish_step()
+            continue
+        deadline = time.monotonic() + node.cfg["command_timeout"]
+        while node.step not in node.commands:
+            executor.spin_once(timeout_sec=0.5)
+            if time.monotonic() > deadline:
+                log.error(
+                    f"lock-step: no {topics.ACTUATOR_COMMAND} for t = "
+                    f"{node.step * node.params.dt_plant:.3f} s within "
+                    f"{node.cfg['command_timeout']} s: the controller is silent; stopping"
+                )
+                return 3
+        node.u = node.commands.pop(node.step)
         node.advance_tick()
         node.publish_step()
     # drain: let a release decided on the last ticks reach us

@@ -41,6 +41,7 @@ from sensor_msgs.msg import Imu as ImuMsg
 from sensor_msgs.msg import MagneticField
 
 from balloon_common import topics
+from balloon_common.cdr import checked_writer
 from balloon_common.node_util import drop_sim_clock, run_node, sec_to_stamp
 from balloon_common.qos import DATA_QOS
 from balloon_msgs.msg import Encoder, SensorSync, SensorTruth, StarTracker
@@ -164,6 +165,11 @@ class _SensorShell(Node):
         self._sync_pub = self.create_publisher(SensorSync, topics.SENSOR_SYNC, DATA_QOS)
         self.channels = [cls(self, cfg) for cls, cfg in zip(self.CHANNELS, configs, strict=True)]
         self._due = [c.model.due for c in self.channels]
+        tmpl = SensorSync()
+        tmpl.node = self.get_name()
+        tmpl.topics = list(self.topics)
+        tmpl.published = [0] * len(self.topics)
+        self._w_sync = checked_writer(tmpl, self.get_logger().warn)
         self.create_subscription(SensorTruth, topics.SENSOR_TRUTH, self._on_truth, DATA_QOS)
         self._ready()
 
@@ -252,13 +258,19 @@ class _SensorShell(Node):
             for m in ch.line.pop_ready(t):
                 ch.publish(m, t)
         if k % self._steps_per_tick == 0:
+            counts = [self._published[name] for name in self.topics]
+            if self._w_sync is not None:
+                sec, nanosec = _sec_nsec(t)
+                self._sync_pub.publish(self._w_sync.pack((sec, nanosec, self._sync_seq, *counts)))
+                self._sync_seq += 1
+                return
             sync = SensorSync()
             sync.header.stamp = sec_to_stamp(t)
             sync.seq = self._sync_seq
             self._sync_seq += 1
             sync.node = self.get_name()
             sync.topics = list(self.topics)
-            sync.published = [self._published[name] for name in self.topics]
+            sync.published = counts
             self._sync_pub.publish(sync)
 
     def _send(self, topic: str, msg: Any) -> None:
@@ -374,10 +386,18 @@ class _ImuChannel(_Channel):
         self._mag_out = MagneticField()
         self._mag_out.header.frame_id = config.frame_id
         self._cov_src: dict[str, Any] = {}
+        # CDR writers (balloon_common.cdr): the samples go out as bytes, no message object
+        warn = node.get_logger().warn
+        self._w_imu = checked_writer(self._imu_out, warn)
+        self._w_mag = checked_writer(self._mag_out, warn)
+        o = self._imu_out.orientation
+        self._orient = (o.x, o.y, o.z, o.w, *self._imu_out.orientation_covariance)
+        self._covs: dict[str, tuple] = {}
 
     def _set_cov(self, out: Any, field: str, cov: Any) -> None:
         if self._cov_src.get(field) is not cov:
             setattr(out, field, [float(v) for v in cov])
+            self._covs[field] = tuple(getattr(out, field).tolist())
             self._cov_src[field] = cov
 
     def sample(self, t: float, tr: _Rows, i: int) -> list[Any]:
@@ -387,23 +407,54 @@ class _ImuChannel(_Channel):
     def publish(self, m: ImuMeasurement | MagMeasurement, t: float) -> None:
         if isinstance(m, ImuMeasurement):
             out = self._imu_out
-            out.header.stamp = sec_to_stamp(m.stamp)
-            w, a = m.angular_velocity, m.linear_acceleration
-            v = out.angular_velocity
-            v.x, v.y, v.z = float(w[0]), float(w[1]), float(w[2])
-            v = out.linear_acceleration
-            v.x, v.y, v.z = float(a[0]), float(a[1]), float(a[2])
             self._set_cov(out, "angular_velocity_covariance", m.angular_velocity_covariance)
             self._set_cov(out, "linear_acceleration_covariance", m.linear_acceleration_covariance)
+            w = np.asarray(m.angular_velocity, float).tolist()
+            a = np.asarray(m.linear_acceleration, float).tolist()
+            if self._w_imu is not None:
+                sec, nanosec = _sec_nsec(m.stamp)
+                covs = self._covs
+                self.node._send(
+                    topics.IMU,
+                    self._w_imu.pack(
+                        (
+                            sec,
+                            nanosec,
+                            *self._orient,
+                            *w,
+                            *covs["angular_velocity_covariance"],
+                            *a,
+                            *covs["linear_acceleration_covariance"],
+                        )
+                    ),
+                )
+                return
+            out.header.stamp = sec_to_stamp(m.stamp)
+            v = out.angular_velocity
+            v.x, v.y, v.z = w
+            v = out.linear_acceleration
+            v.x, v.y, v.z = a
             self.node._send(topics.IMU, out)
         else:
             out = self._mag_out
-            out.header.stamp = sec_to_stamp(m.stamp)
-            b = m.magnetic_field
-            v = out.magnetic_field
-            v.x, v.y, v.z = float(b[0]), float(b[1]), float(b[2])
             self._set_cov(out, "magnetic_field_covariance", m.covariance)
+            b = np.asarray(m.magnetic_field, float).tolist()
+            if self._w_mag is not None:
+                sec, nanosec = _sec_nsec(m.stamp)
+                self.node._send(
+                    topics.MAG,
+                    self._w_mag.pack((sec, nanosec, *b, *self._covs["magnetic_field_covariance"])),
+                )
+                return
+            out.header.stamp = sec_to_stamp(m.stamp)
+            v = out.magnetic_field
+            v.x, v.y, v.z = b
             self.node._send(topics.MAG, out)
+
+
+def _sec_nsec(t: float) -> tuple[int, int]:
+    """(sec, nanosec) of sim time t, as :func:`~balloon_common.node_util.sec_to_stamp`."""
+    return divmod(round(t * 1e9), 1_000_000_000)
 
 
 class StarTrackerNode(_SensorShell):
