@@ -7,9 +7,9 @@ Runs, one after the other (never in parallel: they would measure each other):
 |---|---|
 | in-process plant speed, nonlinear / linear | scripts/bench_plant.py (300 s paper scenario) |
 | in-process closed loop (runner) | balloon simulate --scenario nominal --duration 300 |
-| SIL lock-step real-time factor, CPU s per sim s | scripts/bench_sil.py (sil.sh, nominal, D s) |
+| SIL lock-step real-time factor, CPU s / sim s | scripts/bench_sil.py [-- --composed] |
 | control tick p50 / p99 | scripts/bench_controller.py |
-| end-to-end latency p50 / p99, real time | scripts/bench_latency.py [--rt-priority 20] |
+| latency p50 / p99, real time | scripts/bench_latency.py [--rt-priority 20] [--composed] |
 | recorder throughput without loss | scripts/bench_recorder.py |
 | analysis time of a 300 s bag | scripts/bench_analysis.py |
 | campaign throughput | balloon campaign --runs N --duration 300 |
@@ -139,6 +139,27 @@ def main() -> int:
         "<= 0.1 (20x on 2 cores)",
     )
     bag = tmp / "sil" / "bag"
+    # the same run with plant, sensors and controller composed in one process (chain_node)
+    jc = tmp / "sil_composed.json"
+    cmdc = [*cmd[: cmd.index("--out")], "--out", str(tmp / "silc"), "--json", str(jc)]
+    cmdc += ["--", "--composed"]
+    _, _, mb = _run(cmdc)
+    peak = max(peak, mb)
+    resc = json.loads(jc.read_text())
+    row(
+        f"SIL lock-step real-time factor, --composed (chain + arbiter + recorder, {sil_dur} s)",
+        resc["rtf"],
+        "x real time",
+        " ".join(cmdc[1:]),
+        ">= 20x",
+    )
+    row(
+        "SIL lock-step CPU, --composed, all processes",
+        resc["cpu_s_per_sim_s_total"],
+        "CPU s / sim s",
+        " ".join(cmdc[1:]),
+        "<= 0.1 (20x on 2 cores)",
+    )
 
     # 4. control tick cost
     cmd = [
@@ -209,6 +230,26 @@ def main() -> int:
             )
     except RuntimeError as exc:  # no CAP_SYS_NICE here
         print(f"bench: latency with --rt-priority skipped: {str(exc).splitlines()[0]}")
+    composed_runs = (
+        (["--composed"], "--composed"),
+        (["--composed", "--rt-priority", "20"], "--composed, SCHED_FIFO"),
+    )
+    for extra, label in composed_runs:
+        cmdc = [*cmd[: cmd.index("--json") + 2], *extra]
+        try:
+            _, _, mb = _run(cmdc)
+        except RuntimeError as exc:
+            print(f"bench: latency {label} skipped: {str(exc).splitlines()[0]}")
+            continue
+        res = json.loads(js.read_text())
+        for q in ("p50", "p99"):
+            row(
+                f"end-to-end control latency {q} (real time, {label})",
+                res[f"end_to_end_latency_ms_{q}"],
+                "ms",
+                " ".join(cmdc[1:]),
+                "< 2 ms" if q == "p99" else "",
+            )
 
     # 6. recorder throughput
     js = tmp / "recorder.json"

@@ -137,6 +137,55 @@ def test_separate_sensor_processes_fly_the_same_commands(tmp_path):
     np.testing.assert_array_equal(u_sil, np.column_stack([ts["u_1"], ts["u_2"]]))
 
 
+def _first(series, t_end: float) -> dict:
+    """Every field of a bag topic for the messages stamped up to t_end (bag times excluded)."""
+    keep = np.asarray(series["header.stamp"], float) <= t_end + 1e-9
+    out = {}
+    for name, col in series.fields.items():
+        if isinstance(col, np.ndarray):
+            out[name] = col[keep]
+        else:
+            out[name] = [v for v, k in zip(col, keep, strict=True) if k]
+    return out
+
+
+def test_composed_chain_records_the_same_flight_as_separate_processes(sil_run, tmp_path):
+    """``--composed`` (plant, sensors and controller nodes in one ``chain_node`` process, one
+    executor, intra-process delivery) records every message of the separate-process run: the
+    first 7.5 s of every topic decode to the same values, field for field, with nothing lost, and
+    the commands are the in-process runner's."""
+    sep, _ = sil_run
+    duration = 8.0
+    out = tmp_path / "composed"
+    _sil(out, "--duration", str(duration), "--seed", str(SEED), "--composed")
+    log = (out / "logs" / "chain.log").read_text()
+    for line in ("READY: sensors", "READY: controller", "READY: lock-step run"):
+        assert line in log, line
+    assert (out / "logs" / "plant.log").resolve() == (out / "logs" / "chain.log").resolve()
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["loss"]["total_lost"] == 0, metrics["loss"]
+    a, b = read_bag(out / "bag"), read_bag(sep / "bag")
+    assert not a.problems, a.problems
+    for topic in RATES:  # up to 0.5 s before the end: a star frame is published ~0.1 s late
+        fa, fb = _first(a[topic], duration - 0.5), _first(b[topic], duration - 0.5)
+        assert len(fa["header.stamp"]) > 0, topic
+        assert fa.keys() == fb.keys(), topic
+        for name in fa:
+            va, vb = fa[name], fb[name]
+            if isinstance(va, np.ndarray):
+                np.testing.assert_array_equal(va, vb, err_msg=f"{topic} {name}")
+            else:  # strings, variable-length arrays
+                assert len(va) == len(vb), (topic, name)
+                for x, y in zip(va, vb, strict=True):
+                    np.testing.assert_array_equal(x, y, err_msg=f"{topic} {name}")
+    from balloon_tools.runner import run
+
+    run("nominal", duration=duration, seed=SEED, out=tmp_path / "inproc")
+    ts = np.load(tmp_path / "inproc" / "timeseries.npz")
+    u_sil = np.asarray(a["/actuator/command"]["u"], float)
+    np.testing.assert_array_equal(u_sil, np.column_stack([ts["u_1"], ts["u_2"]]))
+
+
 def test_stop_on_release_ends_the_flight_at_the_release(tmp_path):
     """``--stop-on-release``: the plant ends the run at the arbiter's release (within a few
     ticks: the arbiter is outside the lock-step loop); the release and the capsule's true state

@@ -19,6 +19,7 @@ from rclpy.subscription import Subscription
 from rclpy.utilities import timeout_sec_to_nsec
 
 __all__ = [
+    "IdleGc",
     "LeanExecutor",
     "drop_sim_clock",
     "refuse_unknown_parameters",
@@ -204,6 +205,33 @@ class LeanExecutor(Executor):
             for g in self._guards:
                 if g.handle.pointer in ready:
                     _run_sync(self._take_guard_condition(g))
+
+
+class IdleGc:
+    """Python's cyclic garbage collector moved off the control chain (real-time runs).
+
+    Automatic collection runs whenever enough objects were allocated, i.e. in the middle of a
+    sensor step or a control tick, for up to several ms. A real-time loop calls :meth:`idle`
+    in its idle time (after a step's work, before waiting for the next step): the young
+    generation then, the middle one every ``mid_every`` calls and a full collection every
+    ``full_every`` (start-up objects are frozen by :func:`run_node` / ``chain_node``); the
+    automatic collector is off meanwhile and back on after :meth:`close`.
+    """
+
+    def __init__(self, mid_every: int = 50, full_every: int = 1000) -> None:
+        self.mid_every, self.full_every = mid_every, full_every
+        self.n = 0
+        self._was_enabled = gc.isenabled()
+        gc.disable()
+
+    def idle(self) -> None:
+        self.n += 1
+        gen = 2 if self.n % self.full_every == 0 else 1 if self.n % self.mid_every == 0 else 0
+        gc.collect(gen)
+
+    def close(self) -> None:
+        if self._was_enabled:
+            gc.enable()
 
 
 def sec_to_stamp(t: float) -> Time:

@@ -32,6 +32,7 @@ from rosgraph_msgs.msg import Clock
 from balloon_common import topics
 from balloon_common.cdr import checked_writer
 from balloon_common.node_util import (
+    IdleGc,
     LeanExecutor,
     refuse_unknown_parameters,
     run_node,
@@ -315,37 +316,59 @@ class PlantNode(Node):
         now; it is published by the next :meth:`publish_step`, after the sensor truth."""
         self._staged.append(self._state(tr)[0])
 
-    def publish_step(self, tr=None) -> None:
+    def publish_step(self, tr=None, between=None) -> None:
         """Publish /plant/state for the current step (``tr``: its truth, a
         :class:`~balloon_plant.sim.PlantTruth` or a row of a ``TruthBatch``; None: ask the
         plant) and /plant/sensor_truth (lock-step: on control ticks, the steps since the last
         tick; real time: every step); on control ticks also /clock, /plant/actuator_state and
         /plant/disturbance.
 
-        Order: the sensor truth first (it starts the control chain: the sensors work while the
-        plant publishes the rest), then the staged states of the period, /clock, this step's
-        state and the tick's other topics (the recorder stamps each message with the last
-        /clock it had: a step's state is stamped by the clock of its own period)."""
+        Lock-step order: the sensor truth first (it starts the control chain: the sensors work
+        while the plant publishes the rest), then the staged states of the period, /clock, this
+        step's state and the tick's other topics (the recorder stamps each message with the
+        last /clock it had: a step's state is stamped by the clock of its own period).
+        Real time: the chain's inputs first (sensor truth, /clock, actuator state), then
+        ``between()`` (the plant's run loop lets a composed chain's sensors and controller
+        work on them at once, scripts/sil.sh --composed), then the records (state,
+        disturbance)."""
         sec, nanosec = divmod(round(self.step * self.params.dt_plant * 1e9), 1_000_000_000)
         tick = self.step % self.steps_per_tick == 0
         if tr is None:
             tr, self._tick_truth = self._tick_truth, None
         m, hist = self._state(self.plant.truth() if tr is None else tr)
-        if tick or self.cfg["realtime"]:
+        if self.cfg["realtime"]:
+            self._publish_sensor_truth(sec, nanosec)
+            if tick:
+                self._publish_clock(sec, nanosec)
+                self._publish_act(sec, nanosec, hist)
+            if between is not None:
+                between()
+            self.pub_state.publish(m)
+            if tick:
+                self._publish_dist(sec, nanosec)
+            return
+        if tick:
             self._publish_sensor_truth(sec, nanosec)
         for staged in self._staged:
             self.pub_state.publish(staged)
         self._staged.clear()
         if tick:
-            # /clock at the control rate, for sim-time consumers outside the loop (the recorder
-            # stamps the bag with it); the graph's nodes time their work by message stamps.
-            w = self._w_clock
-            self.pub_clock.publish(
-                w.pack((sec, nanosec)) if w else Clock(clock=Time(sec=sec, nanosec=nanosec))
-            )
+            self._publish_clock(sec, nanosec)
         self.pub_state.publish(m)
-        if not tick:
-            return
+        if tick:
+            self._publish_act(sec, nanosec, hist)
+            self._publish_dist(sec, nanosec)
+
+    def _publish_clock(self, sec: int, nanosec: int) -> None:
+        """/clock at the control rate, for sim-time consumers outside the loop (the recorder
+        stamps the bag with it); the graph's nodes time their work by message stamps."""
+        w = self._w_clock
+        self.pub_clock.publish(
+            w.pack((sec, nanosec)) if w else Clock(clock=Time(sec=sec, nanosec=nanosec))
+        )
+
+    def _publish_act(self, sec: int, nanosec: int, hist: tuple) -> None:
+        """/plant/actuator_state of the tick; the tick's truth joins the release history."""
         self.history[self.step] = hist
         while len(self.history) > _TRUTH_HISTORY:
             self.history.popitem(last=False)
@@ -371,6 +394,9 @@ class PlantNode(Node):
             a.delta, a.delta_dot, a.u_applied = delta, delta_dot, u_applied
             a.at_position_limit, a.at_rate_limit = at_stop, rate_lim
             self.pub_act.publish(a)
+
+    def _publish_dist(self, sec: int, nanosec: int) -> None:
+        """/plant/disturbance of the tick (simulator truth, for the analysis)."""
         dist = self.plant.disturbance_truth()
         seq = self.seq["dist"]
         self.seq["dist"] += 1
@@ -444,22 +470,16 @@ class PlantNode(Node):
             rows.clear()
 
     def advance_tick(self) -> None:
-        """Advance one control period with the held command; every plant step but the last is
-        published (real time) or staged (lock-step); the caller publishes the tick's state
-        with the tick's other topics (and the staged states).
+        """Lock-step: advance one control period with the held command; every plant step but
+        the last is staged (published by the next :meth:`publish_step`, after the sensor
+        truth); the caller publishes the tick's state with the tick's other topics.
 
-        Lock-step: the whole period in one compiled call (``actuator_state()`` flags the last
-        step, as step-by-step ``advance`` does), exactly as the in-process runner does; the
-        tick's truth is its last row (``_tick_truth``, what the next :meth:`publish_step`
-        publishes); bit-identical to stepping with ``advance``.
-        Real time: step by step, each published when the wall clock reaches it."""
+        The whole period in one compiled call (``actuator_state()`` flags the last step, as
+        step-by-step ``advance`` does), exactly as the in-process runner does; the tick's truth
+        is its last row (``_tick_truth``, what the next :meth:`publish_step` publishes);
+        bit-identical to stepping with ``advance``. (Real time steps one plant step at a time
+        at its wall time: :meth:`advance_step`.)"""
         n, dt = self.steps_per_tick, self.params.dt_plant
-        if self.cfg["realtime"]:
-            for _ in range(n):
-                self.advance_step()
-                if self.step % n:
-                    self.publish_step()
-            return
         if n == 1:
             self.plant.advance(self.u, dt)
             self.step += 1
@@ -548,12 +568,22 @@ def _run(node: PlantNode, executor) -> int:
         f"READY: {'real-time' if node.cfg['realtime'] else 'lock-step'} run, "
         f"duration {node.cfg['duration']} s, damper {node.cfg['damper']}"
     )
+
+    def between() -> None:
+        # real time, composed chain (chain_node): the sensors, then the controller, run on the
+        # step's inputs before the plant publishes its records (a no-op wait otherwise)
+        executor.spin_once(timeout_sec=0)
+        executor.spin_once(timeout_sec=0)
+
+    # real time: the cyclic GC in the idle time after each step, not inside the chain's work
+    idle_gc = IdleGc() if node.cfg["realtime"] else None
     wall0 = time.monotonic()
-    node.publish_step()
+    node.publish_step(between=between)
     while end_step is None or node.step < end_step:
         if node.stop_requested:
             break
-        if node.cfg["realtime"]:
+        if idle_gc is not None:  # real time
+            idle_gc.idle()
             # every plant step at its own wall time: step k+1 (state at t_k+1) is computed and
             # published when the wall clock reaches t_k+1; commands that arrived meanwhile hold
             # from that step on (zero-order hold at the plant rate)
@@ -562,7 +592,7 @@ def _run(node: PlantNode, executor) -> int:
                 executor.spin_once(timeout_sec=target - now)
             executor.spin_once(timeout_sec=0)
             node.advance_step()
-            node.publish_step()
+            node.publish_step(between=between)
             continue
         deadline = time.monotonic() + node.cfg["command_timeout"]
         while node.step not in node.commands:
@@ -577,6 +607,8 @@ def _run(node: PlantNode, executor) -> int:
         node.u = node.commands.pop(node.step)
         node.advance_tick()
         node.publish_step()
+    if idle_gc is not None:
+        idle_gc.close()
     # drain: let a release decided on the last ticks reach us
     end = time.monotonic() + 0.3
     while time.monotonic() < end:
