@@ -2,7 +2,8 @@
 
 The plant node (real-time mode) publishes /plant/state and /plant/sensor_truth; the IMU node,
 another process, turns the latter into sensor_msgs/Imu. The test listens to both and checks
-their content against physics (truth stamps on the 10 ms grid with a counter without gaps, the
+their content against physics (truth stamps on the 10 ms grid with a counter without gaps, each
+written at its own wall time, the
 IMU reading the truth it was given within its error budget, gravity along payload z), then
 stops both with SIGINT and checks their exit codes and that no process is left behind.
 """
@@ -44,8 +45,13 @@ def listener(ros_env, monkeypatch):
 
 def test_plant_and_imu_processes_exchange_messages(procs, ros_env, tmp_path, listener):
     node, ex = listener
-    states, imus = [], []
-    node.create_subscription(PlantState, topics.PLANT_STATE, states.append, DATA_QOS)
+    states, imus, written = [], [], []
+
+    def on_state(m, info):
+        states.append(m)
+        written.append(info["source_timestamp"])  # [ns] wall clock when the plant wrote it
+
+    node.create_subscription(PlantState, topics.PLANT_STATE, on_state, DATA_QOS)
     node.create_subscription(Imu, topics.IMU, imus.append, DATA_QOS)
 
     imu = procs.start(
@@ -84,6 +90,13 @@ def test_plant_and_imu_processes_exchange_messages(procs, ros_env, tmp_path, lis
     stamps = np.array([m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec for m in states])
     np.testing.assert_allclose(np.diff(stamps), 0.01, atol=1e-9)
     assert all(m.damper_fitted is False for m in states)
+    # real time paces every plant step: consecutive states are written one plant step (10 ms)
+    # of wall time apart (it was: the five steps of a control period at once, 4 of 5 gaps
+    # below 1 ms, the truth up to 40 ms ahead of the wall clock); a step late on a shared
+    # machine is caught up by a short gap, so only most gaps are 10 ms
+    gaps = np.diff(np.array(written)) * 1e-9
+    assert abs(np.median(gaps) - 0.01) < 1e-3, np.median(gaps)
+    assert np.mean(gaps < 0.005) < 0.2, np.sort(gaps)[:20]
     assert max(abs(m.delta_1) for m in states) == 0.0
     # IMU vs truth of the same stamp (the IMU samples the truth it received): the accelerometer
     # reads the plant's specific force within bias + noise (KVH-1775 class: a few mg), the gyro
