@@ -608,3 +608,37 @@ def test_imu_dropout_through_sil_matches_in_process(tmp_path):
     assert t_rel == pytest.approx(m["release_time_s"]) and not 4.0 <= t_rel < 6.0
     truth = data["/plant/release_truth"]
     assert bool(np.asarray(truth["requirement_met"])[0])
+
+
+def test_composed_chain_refuses_bad_parameters_naming_them(tmp_path, ros_domain):
+    """``chain_node`` (scripts/sil.sh --composed) refuses, exit code 2 and one line, an invalid
+    plant parameter (before the controller designs its gains), a malformed parameter file of
+    any of its nodes (naming the node), an unknown argument and a missing file."""
+    run = tmp_path / "run"
+    _sil_config(run, 5.0)
+    par = run / "params"
+    exe = ROOT / "install/balloon_tools/bin/chain_node"
+    env = dict(os.environ, ROS_DOMAIN_ID=str(ros_domain), ROS_LOG_DIR=str(tmp_path / "ros"))
+    files = {n: par / f"{n}.yaml" for n in ("plant", "sensors", "controller")}
+
+    def chain(*extra, **over):
+        f = files | over
+        args = [str(exe)]
+        for n in ("plant", "sensors", "controller"):
+            args += [f"--{n}-params", str(f[n])]
+        return subprocess.run([*args, *extra], env=env, capture_output=True, text=True, timeout=120)
+
+    bad = tmp_path / "plant.yaml"
+    bad.write_text(files["plant"].read_text().replace("m_B: 1600.0", "m_B: -5.0"))
+    r = chain(plant=bad)
+    assert r.returncode == 2 and "m_B = -5.0 out of range" in r.stderr, r.stderr
+    assert "warm-up" not in r.stdout + r.stderr  # refused before the controller was built
+    broken = tmp_path / "broken.yaml"
+    broken.write_text("x:\n  ros__parameters:\n    a: [1\n")
+    r = chain(sensors=broken)
+    assert r.returncode == 2 and "sensors:" in r.stderr and "Couldn't parse params file" in r.stderr
+    assert "Traceback" not in r.stderr
+    r = chain(controller=tmp_path / "missing.yaml")
+    assert r.returncode == 2 and "--controller-params: no such file" in r.stderr
+    r = chain("--bogus")
+    assert r.returncode == 2 and "unrecognized arguments: --bogus" in r.stderr

@@ -28,12 +28,13 @@ from pathlib import Path
 
 __all__ = ["main"]
 
-#: node name -> (module, class) of the shells composed, in construction order (the plant last:
-#: it waits for the others' endpoints before its first step)
+#: node name -> (module, class) of the shells composed, in construction order (the plant
+#: first: its parameters are refused before the controller designs its gains; its run loop
+#: waits for the others' endpoints before the first step)
 CHAIN = {
+    "plant": ("balloon_plant.node", "PlantNode"),
     "sensors": ("balloon_sensors.nodes", "SensorSuiteNode"),
     "controller": ("balloon_controller.controller_node", "ControllerNode"),
-    "plant": ("balloon_plant.node", "PlantNode"),
 }
 
 
@@ -98,7 +99,7 @@ def main(args: list[str] | None = None) -> int:
 
         if profiler is not None:
             profiler.enable()
-        code = _run(nodes[-1], executor)
+        code = _run(nodes[0], executor)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except (ValueError, TimeoutError) as exc:
