@@ -206,10 +206,11 @@ def test_stop_on_release_ends_the_flight_at_the_release(tmp_path):
     assert done and m["release_time_s"] <= float(done.group(1)) < m["release_time_s"] + 1.0
 
 
-def test_sigint_mid_run_stops_everything_and_leaves_a_readable_bag(tmp_path):
+@pytest.mark.parametrize("layout", [[], ["--composed"]], ids=["processes", "composed"])
+def test_sigint_mid_run_stops_everything_and_leaves_a_readable_bag(tmp_path, layout):
     out = tmp_path / "interrupted"
     proc = subprocess.Popen(
-        [str(SIL), "--duration", "300", "--seed", "2", "--out", str(out), "--no-analysis"],
+        [str(SIL), "--duration", "300", "--seed", "2", "--out", str(out), "--no-analysis", *layout],
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,
@@ -219,7 +220,7 @@ def test_sigint_mid_run_stops_everything_and_leaves_a_readable_bag(tmp_path):
         deadline = time.monotonic() + 240
         while time.monotonic() < deadline:
             log = out / "logs" / "plant.log"
-            if log.is_file() and "READY" in log.read_text():
+            if log.is_file() and "READY: lock-step run" in log.read_text():
                 break
             time.sleep(0.2)
         else:
