@@ -44,14 +44,14 @@ def _children_of(pid: int) -> list[int]:
     return [int(p) for p in out.stdout.split()]
 
 
-def _sil(out, *args: str) -> str:
+def _sil(out, *args: str, env: dict | None = None) -> str:
     """Fly ``scripts/sil.sh --out OUT ARGS`` to the end; it must succeed. Its stdout."""
     proc = subprocess.run(
         [str(SIL), "--out", str(out), *args],
         capture_output=True,
         text=True,
         timeout=600,
-        env=dict(os.environ),
+        env=dict(os.environ) | (env or {}),
     )
     assert proc.returncode == 0, proc.stdout + proc.stderr
     return proc.stdout
@@ -153,11 +153,14 @@ def test_composed_chain_records_the_same_flight_as_separate_processes(sil_run, t
     """``--composed`` (plant, sensors and controller nodes in one ``chain_node`` process, one
     executor, intra-process delivery) records every message of the separate-process run: the
     first 7.5 s of every topic decode to the same values, field for field, with nothing lost, and
-    the commands are the in-process runner's."""
+    the commands are the in-process runner's. This run publishes message objects
+    (``BALLOON_CDR_WRITERS=0``), the module's run CDR bytes (balloon_common.cdr): the writers
+    are checked against rclpy's serialisation on the whole graph too."""
     sep, _ = sil_run
     duration = 8.0
     out = tmp_path / "composed"
-    _sil(out, "--duration", str(duration), "--seed", str(SEED), "--composed")
+    no_writers = {"BALLOON_CDR_WRITERS": "0"}
+    _sil(out, "--duration", str(duration), "--seed", str(SEED), "--composed", env=no_writers)
     log = (out / "logs" / "chain.log").read_text()
     for line in ("READY: sensors", "READY: controller", "READY: lock-step run"):
         assert line in log, line

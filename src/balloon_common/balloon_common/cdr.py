@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import copy
 import math
+import os
 import struct
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -260,7 +261,12 @@ def _set_values(msg: Any, fields: list[str], values: list[Any]) -> None:
 
 def checked_writer(template: Any, warn: Callable[[str], None]) -> CdrWriter | None:
     """A :class:`CdrWriter` for ``template`` when its self-check passes, else None after
-    ``warn`` (the node then publishes message objects: slower, the same data)."""
+    ``warn`` (the node then publishes message objects: slower, the same data).
+
+    ``BALLOON_CDR_WRITERS=0`` in the environment: None without a word (every node publishes
+    message objects; to rule the writers out, and what the system test compares against)."""
+    if os.environ.get("BALLOON_CDR_WRITERS", "1") == "0":
+        return None
     try:
         w = CdrWriter(template)
     except (TypeError, KeyError) as exc:

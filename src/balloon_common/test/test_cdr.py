@@ -137,3 +137,12 @@ def test_strings_and_sequence_lengths_are_the_templates():
     out = deserialize_message(ws.pack((1, 2, 3, 40, 50)), msgs.SensorSync)
     assert out.node == "imu" and list(out.topics) == ["/sensors/imu", "/sensors/mag"]
     assert list(out.published) == [40, 50] and out.seq == 3
+
+
+def test_writers_can_be_switched_off_for_the_whole_graph(monkeypatch):
+    said = []
+    monkeypatch.setenv("BALLOON_CDR_WRITERS", "0")
+    assert checked_writer(msgs.ActuatorState(), said.append) is None
+    assert not said  # a choice, not a fault: no warning
+    monkeypatch.setenv("BALLOON_CDR_WRITERS", "1")
+    assert checked_writer(msgs.ActuatorState(), said.append) is not None
