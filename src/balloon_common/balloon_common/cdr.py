@@ -59,33 +59,34 @@ class CdrWriter:
 
     def __init__(self, template: Any) -> None:
         self.msg_type = type(template)
-        self._parts: list[tuple[str, Any]] = []  # ("s", code) slot | ("c", bytes) constant
+        # ("s", code) value slot | ("c", bytes) constant | ("p", zero bytes) alignment padding
+        self._parts: list[tuple[str, Any]] = []
         self.fields: list[str] = []
         self._types: list[str] = []
         self._off = 0  # offset from the CDR origin (after the encapsulation header)
         self._padding: list[tuple[int, int]] = []  # alignment gaps [begin, end) from the origin
         self._walk(template, "")
-        fmt, consts = "<", []
+        # segments: runs of value slots (and zero padding, struct "x") packed by one Struct,
+        # separated by the constant bytes of strings and sequence lengths
+        self._segs: list[tuple[Any, int, int]] = []  # (Struct, first, end) | (bytes, 0, 0)
+        fmt, first, vi = "<", 0, 0
         for kind, v in self._parts:
             if kind == "s":
                 fmt += v
-            else:
-                fmt += f"{len(v)}s"
-                consts.append(v)
-        # constants (strings, lengths, padding) are passed as bytes slots of the format:
-        # ``pack`` interleaves them with the values once, through a precomputed index map
-        self._struct = struct.Struct(fmt)
-        self._consts = consts
-        order, ci, vi = [], 0, 0
-        for kind, _ in self._parts:
-            if kind == "s":
-                order.append(("v", vi))
                 vi += 1
+            elif kind == "p":
+                fmt += f"{len(v)}x"
             else:
-                order.append(("c", ci))
-                ci += 1
-        self._order = order
-        self._only_values = not consts
+                if fmt != "<":
+                    self._segs.append((struct.Struct(fmt), first, vi))
+                    fmt, first = "<", vi
+                if self._segs and isinstance(self._segs[-1][0], bytes):
+                    self._segs[-1] = (self._segs[-1][0] + v, 0, 0)
+                else:
+                    self._segs.append((v, 0, 0))
+        if fmt != "<":
+            self._segs.append((struct.Struct(fmt), first, vi))
+        self._n_values = vi
         self._head = b"\x00\x01\x00\x00"
         self._tail = b""
         self.ok, self.reason = self._self_check(template)
@@ -94,7 +95,7 @@ class CdrWriter:
     def _pad(self, align: int) -> None:
         pad = -self._off % align
         if pad:
-            self._parts.append(("c", b"\x00" * pad))
+            self._parts.append(("p", b"\x00" * pad))
             self._padding.append((self._off, self._off + pad))
             self._off += pad
 
@@ -162,11 +163,15 @@ class CdrWriter:
     # -- packing ---------------------------------------------------------------------------
     def pack(self, values: Sequence[Any]) -> bytes:
         """The CDR bytes of the message whose numeric slots are ``values`` (:attr:`fields`)."""
-        if self._only_values:
-            return self._head + self._struct.pack(*values) + self._tail
-        consts = self._consts
-        args = [values[i] if k == "v" else consts[i] for k, i in self._order]
-        return self._head + self._struct.pack(*args) + self._tail
+        if len(values) != self._n_values:
+            raise ValueError(
+                f"{self.msg_type.__name__}: {len(values)} values for {self._n_values} fields"
+            )
+        out = [self._head]
+        for seg, a, b in self._segs:
+            out.append(seg if seg.__class__ is bytes else seg.pack(*values[a:b]))
+        out.append(self._tail)
+        return b"".join(out)
 
     def values_of(self, msg: Any) -> list[Any]:
         """The slot values of a message object (what :meth:`pack` takes)."""
@@ -223,9 +228,7 @@ class CdrWriter:
             return False, f"reference serialisation failed: {exc}"
         values = self.values_of(msg)  # as the message holds them (float32 rounding)
         try:
-            body = self._struct.pack(
-                *[values[i] if k == "v" else self._consts[i] for k, i in self._order]
-            )
+            body = self.pack(values)[4:]
         except struct.error as exc:
             return False, f"pack failed: {exc}"
         head, rest = ref[:4], ref[4:]
