@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# Software-in-the-loop run of the whole graph, without launch: every node is its own OS process.
+# Software-in-the-loop run of the whole graph, without launch: every node is its own OS process
+# (or, with --composed, the control chain of plant, sensors and controller is one).
 #
 # Usage: scripts/sil.sh [options]
 #   --scenario NAME|FILE   scenario (default: nominal; see `balloon simulate --help`)
@@ -24,13 +25,14 @@
 #   --domain-id N          ROS_DOMAIN_ID (default: a free one, held with a lock file)
 #   --no-analysis          skip `balloon analyze` at the end
 #   -h, --help             this text
-# Writes DIR/ with bag/ (rosbag2, MCAP), logs/<node>.log, params/ (everything the nodes read),
+# Writes DIR/ with bag/ (rosbag2, MCAP), logs/<node>.log (--composed: logs/chain.log, which the
+# plant's, sensors' and controller's logs link to), params/ (everything the nodes read),
 # metrics.json and report/report.html. Exits 0 only when every node ran and stopped cleanly and
 # the analysis succeeded. Ctrl-C stops every child and still leaves a readable bag.
 set -uo pipefail
 
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
-usage() { sed -n '2,25p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//'; }
+usage() { awk 'NR > 1 && /^#/ { sub(/^# ?/, ""); print; next } NR > 1 { exit }' "${BASH_SOURCE[0]}"; }
 die() { echo "sil.sh: $*" >&2; exit 2; }
 
 SCENARIO=nominal DURATION="" SEED=1 PARAMS="" DAMPER="" PERFECT=0 REALTIME=0 OUT="" DOMAIN="" ANALYSIS=1 RTPRIO="" SEPARATE=0 STOPREL=0 COMPOSED=0

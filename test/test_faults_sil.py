@@ -642,3 +642,29 @@ def test_composed_chain_refuses_bad_parameters_naming_them(tmp_path, ros_domain)
     assert r.returncode == 2 and "--controller-params: no such file" in r.stderr
     r = chain("--bogus")
     assert r.returncode == 2 and "unrecognized arguments: --bogus" in r.stderr
+
+
+def _help(path) -> str:
+    r = subprocess.run([str(path), "--help"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    return r.stdout
+
+
+def test_sil_help_lists_every_option_it_parses():
+    """--help shows the whole header, with every option of sil.sh's argument parser."""
+    path = ROOT / "scripts" / "sil.sh"
+    parsed = set(re.findall(r"^\s+(--[a-z][a-z-]*)[|)]", path.read_text(), re.MULTILINE))
+    assert {"--composed", "--realtime", "--duration", "--no-analysis"} <= parsed, parsed
+    text = _help(path)
+    assert not sorted(o for o in parsed if o not in text)
+    assert "Ctrl-C stops every child" in text  # the header's last line
+
+
+def test_replay_help_lists_every_option_of_balloon_replay():
+    """scripts/replay.sh passes its options to `balloon replay`: its --help names them all."""
+    r = subprocess.run(["balloon", "replay", "--help"], capture_output=True, text=True, timeout=60)
+    options = set(re.findall(r"^\s+(--[a-z][a-z-]*)", r.stdout, re.MULTILINE)) - {"--help"}
+    assert {"--out", "--set", "--json"} <= options, options
+    text = _help(ROOT / "scripts" / "replay.sh")
+    assert not sorted(o for o in options if o not in text)
+    assert "130 interrupted" in text  # the header's last line
