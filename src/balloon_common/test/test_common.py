@@ -105,3 +105,26 @@ def test_load_yaml_equals_safe_load_on_every_shipped_file():
         a, b = load_yaml(text), yaml.safe_load(text)
         assert a == b, f
         assert repr(a) == repr(b), f  # same types (1.0e6 stays a string in both, 1 an int)
+
+
+def test_idle_gc_moves_collection_to_the_idle_calls(monkeypatch):
+    """IdleGc: automatic collection off while it runs, generation 0 / 1 / 2 on the schedule of
+    its idle() calls, the collector back on after close() (when it was on before)."""
+    import gc
+
+    from balloon_common.node_util import IdleGc
+
+    collected = []
+    monkeypatch.setattr(gc, "collect", lambda gen=2: collected.append(gen) or 0)
+    was = gc.isenabled()
+    gc.enable()
+    try:
+        g = IdleGc(mid_every=3, full_every=6)
+        assert not gc.isenabled()
+        for _ in range(6):
+            g.idle()
+        assert collected == [0, 0, 1, 0, 0, 2]
+        g.close()
+        assert gc.isenabled()
+    finally:
+        gc.enable() if was else gc.disable()
