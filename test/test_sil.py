@@ -189,6 +189,27 @@ def test_composed_chain_records_the_same_flight_as_separate_processes(sil_run, t
     np.testing.assert_array_equal(u_sil, np.column_stack([ts["u_1"], ts["u_2"]]))
 
 
+def test_composed_chain_flies_in_real_time(tmp_path):
+    """``--composed --realtime``: the plant paces each step with the wall clock and, at a tick,
+    the sensors and the controller of the same process run on its inputs at once: every tick
+    gets its command, almost never after the controller's deadline, and nothing is lost."""
+    duration = 6.0
+    out = tmp_path / "rt"
+    stdout = _sil(out, "--duration", str(duration), "--composed", "--realtime", "--no-analysis")
+    done = re.search(r"DONE: ([0-9.]+) s of sim time in ([0-9.]+) s wall", stdout)
+    assert done and float(done.group(1)) == duration
+    assert float(done.group(2)) >= duration * 0.98  # paced by the wall clock
+    data = read_bag(out / "bag")
+    assert not data.problems, data.problems
+    ticks = round(duration * 20) + 1
+    cmd = data["/actuator/command"]
+    assert abs(len(cmd) - ticks) <= 2, len(cmd)
+    late = np.asarray(data["/controller/status"]["inputs_late"], bool)
+    assert late.mean() < 0.1, late.mean()  # the deadline is a fallback, not the rule
+    stamps = np.asarray(data["/plant/state"]["header.stamp"], float)
+    np.testing.assert_allclose(np.diff(stamps), 0.01, atol=1e-9)  # every step, in order
+
+
 def test_stop_on_release_ends_the_flight_at_the_release(tmp_path):
     """``--stop-on-release``: the plant ends the run at the arbiter's release (within a few
     ticks: the arbiter is outside the lock-step loop); the release and the capsule's true state

@@ -571,9 +571,12 @@ def _run(node: PlantNode, executor) -> int:
 
     def between() -> None:
         # real time, composed chain (chain_node): the sensors, then the controller, run on the
-        # step's inputs before the plant publishes its records (a no-op wait otherwise)
+        # step's inputs before the plant publishes its records
         executor.spin_once(timeout_sec=0)
         executor.spin_once(timeout_sec=0)
+
+    if len(executor.get_nodes()) == 1:
+        between = None  # the plant alone in its process: nothing to run in between
 
     # real time: the cyclic GC in the idle time after each step, not inside the chain's work
     idle_gc = IdleGc() if node.cfg["realtime"] else None
