@@ -32,7 +32,7 @@ import struct
 from collections.abc import Callable, Sequence
 from typing import Any
 
-__all__ = ["CdrWriter", "checked_writer"]
+__all__ = ["CdrWriter", "WriterCache", "checked_writer"]
 
 # rosidl basic type -> (struct code, size)
 _BASIC = {
@@ -282,3 +282,24 @@ def checked_writer(template: Any, warn: Callable[[str], None]) -> CdrWriter | No
         )
         return None
     return w
+
+
+class WriterCache:
+    """Checked writers of one message type, one per shape: ``make(*key)`` builds the template
+    of shape ``key`` (its strings, a sequence length); each writer is built and self-checked
+    on first use. ``get(key)`` -> the writer, or None (publish message objects)."""
+
+    LIMIT = 64  # shapes kept (a status reason carries numbers: bounded, then rebuilt)
+
+    def __init__(self, make: Callable[..., Any], warn: Callable[[str], None]) -> None:
+        self._make, self._warn = make, warn
+        self._w: dict[tuple, CdrWriter | None] = {}
+
+    def get(self, key: tuple) -> CdrWriter | None:
+        try:
+            return self._w[key]
+        except KeyError:
+            if len(self._w) >= self.LIMIT:
+                self._w.clear()
+            w = self._w[key] = checked_writer(self._make(*key), self._warn)
+            return w

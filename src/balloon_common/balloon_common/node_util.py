@@ -24,6 +24,7 @@ __all__ = [
     "drop_sim_clock",
     "refuse_unknown_parameters",
     "run_node",
+    "sec_nsec",
     "sec_to_stamp",
     "stamp_to_sec",
 ]
@@ -234,10 +235,16 @@ class IdleGc:
             gc.enable()
 
 
+def sec_nsec(t: float) -> tuple[int, int]:
+    """Sim time in seconds -> (sec, nanosec) of a stamp, rounded to the nanosecond (what a
+    direct CDR writer packs, balloon_common.cdr)."""
+    return divmod(round(t * 1e9), 1_000_000_000)
+
+
 def sec_to_stamp(t: float) -> Time:
     """Sim time in seconds -> builtin_interfaces/Time (rounded to the nanosecond)."""
-    ns = round(t * 1e9)
-    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+    sec, nanosec = sec_nsec(t)
+    return Time(sec=sec, nanosec=nanosec)
 
 
 def stamp_to_sec(stamp: Time) -> float:
@@ -272,10 +279,11 @@ def refuse_unknown_parameters(node: Node) -> None:
 
 
 def run_node(
-    factory: Callable[[], Node],
+    factory: Callable[..., Node | list[Node]],
     args: list[str] | None = None,
     *,
-    spin: Callable[[Node], int] | None = None,
+    spin: Callable[[Any], int] | None = None,
+    options: Callable[[list[str]], Any] | None = None,
 ) -> int:
     """Jazzy main(): init, build the node, spin until SIGINT/SIGTERM, clean up; exit code.
 
@@ -285,6 +293,11 @@ def run_node(
     parameter is invalid (ValueError from its core's validation, naming parameter, value and
     valid range) or its graph never appeared (TimeoutError). ``spin(node) -> code`` replaces
     ``rclpy.spin`` for nodes that run their own loop (the plant).
+
+    ``options(extra) -> ns``: a program that takes arguments of its own (chain_node) parses the
+    non-ROS arguments with it (an argparse parser exits with code 2 on an error) and gets
+    ``factory(ns)``. ``factory`` may return a list of nodes (composition in one process):
+    ``spin`` then gets the list, and every node is destroyed at the end.
     """
     from rclpy.utilities import remove_ros_args
 
@@ -292,7 +305,9 @@ def run_node(
     prog = Path(argv[0]).name if argv else "node"
     try:
         extra = remove_ros_args(argv)[1:]
-        if extra:
+        if options is not None:
+            ns = options(extra)
+        elif extra:
             print(
                 f"{prog}: error: unknown argument(s) {extra}: nodes take only ROS arguments "
                 "(--ros-args -p NAME:=VALUE | --params-file FILE | -r FROM:=TO)",
@@ -305,31 +320,33 @@ def run_node(
             raise
         print(f"{prog}: error: {str(exc).splitlines()[0]}", file=sys.stderr)
         return 2
-    node = None
+    built: Node | list[Node] | None = None
     code = 0
     profiler = _profiler()
     try:
-        node = factory()
+        built = factory() if options is None else factory(ns)
         # start-up garbage (imports, gains design) is never freed: keep it out of the GC's scans
         gc.freeze()
         if profiler is not None:
             profiler.enable()
         if spin is None:
             executor = LeanExecutor()
-            executor.add_node(node)
+            for node in built if isinstance(built, list) else [built]:
+                executor.add_node(node)
             executor.spin()
         else:
-            code = spin(node)
+            code = spin(built)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except (ValueError, TimeoutError) as exc:
         print(f"{prog}: error: {exc}", file=sys.stderr)
         code = 2
     finally:
+        nodes = [] if built is None else built if isinstance(built, list) else [built]
         if profiler is not None:
             profiler.disable()
-            _dump_profile(profiler, node.get_name() if node is not None else prog)
-        if node is not None:
+            _dump_profile(profiler, nodes[0].get_name() if len(nodes) == 1 else prog)
+        for node in reversed(nodes):
             node.destroy_node()
         rclpy.try_shutdown()
     return code

@@ -146,3 +146,24 @@ def test_writers_can_be_switched_off_for_the_whole_graph(monkeypatch):
     assert not said  # a choice, not a fault: no warning
     monkeypatch.setenv("BALLOON_CDR_WRITERS", "1")
     assert checked_writer(msgs.ActuatorState(), said.append) is not None
+
+
+def test_writer_cache_builds_one_writer_per_shape_and_stays_bounded():
+    from balloon_common.cdr import WriterCache
+
+    made = []
+
+    def make(reason):
+        made.append(reason)
+        s = msgs.ControllerStatus()
+        s.reason = reason
+        return s
+
+    cache = WriterCache(make, print)
+    w = cache.get(("nominal",))
+    assert w is not None and cache.get(("nominal",)) is w and made == ["nominal"]
+    out = deserialize_message(w.pack(w.values_of(msgs.ControllerStatus())), msgs.ControllerStatus)
+    assert out.reason == "nominal"
+    for i in range(WriterCache.LIMIT + 5):
+        cache.get((f"stale {i} s",))
+    assert len(cache._w) <= WriterCache.LIMIT

@@ -35,8 +35,8 @@ from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import Imu
 
 from balloon_common import topics
-from balloon_common.cdr import checked_writer
-from balloon_common.node_util import run_node, sec_to_stamp
+from balloon_common.cdr import WriterCache
+from balloon_common.node_util import run_node, sec_nsec, sec_to_stamp
 from balloon_common.qos import DATA_QOS, OUTPUT_QOS
 from balloon_msgs.msg import (
     ActuatorCommand,
@@ -113,26 +113,6 @@ def estimate_to_msg(est, seq: int) -> EstimatorState:
     m.valid = bool(est.valid)
     m.reason = est.reason
     return m
-
-
-class _Writers:
-    """CDR writers (balloon_common.cdr) of one message type, one per value of its strings
-    (a status reason, ...): built and self-checked on first use; None = publish messages."""
-
-    _LIMIT = 64  # distinct string sets kept (reasons carry numbers: bounded, then rebuilt)
-
-    def __init__(self, make, warn) -> None:
-        self._make, self._warn = make, warn
-        self._w: dict[tuple, Any] = {}
-
-    def get(self, key: tuple):
-        try:
-            return self._w[key]
-        except KeyError:
-            if len(self._w) >= self._LIMIT:
-                self._w.clear()
-            w = self._w[key] = checked_writer(self._make(*key), self._warn)
-            return w
 
 
 def _est_template(names: tuple, reason: str) -> EstimatorState:
@@ -257,9 +237,9 @@ class ControllerNode(Node):
         self.first_seen: dict[int, float] = {}  # real time: tick -> wall time of its 1st input
         self.n_late = 0
         warn = self.get_logger().warn
-        self._w_cmd = _Writers(_command_template, warn)
-        self._w_est = _Writers(_est_template, warn)
-        self._w_status = _Writers(_status_template, warn)
+        self._w_cmd = WriterCache(_command_template, warn)
+        self._w_est = WriterCache(_est_template, warn)
+        self._w_status = WriterCache(_status_template, warn)
         self.pub_cmd = self.create_publisher(ActuatorCommand, topics.ACTUATOR_COMMAND, OUTPUT_QOS)
         self.pub_est = self.create_publisher(EstimatorState, topics.ESTIMATOR_STATE, OUTPUT_QOS)
         self.pub_status = self.create_publisher(
@@ -544,9 +524,9 @@ class ControllerNode(Node):
     def _publish(self, t: float, est, cmd, late: list[str] | None) -> None:
         """/actuator/command, /estimator/state and /controller/status of tick t (CDR bytes
         through the writers, message objects when a writer is unavailable)."""
-        sec, nanosec = divmod(round(t * 1e9), 1_000_000_000)
+        sec, nanosec = sec_nsec(t)
         src = self.newest_stamp if math.isfinite(self.newest_stamp) else t
-        src_sec, src_ns = divmod(round(src * 1e9), 1_000_000_000)
+        src_sec, src_ns = sec_nsec(src)
         u = [float(v) for v in cmd.u]
         target = [float(v) for v in cmd.delta_target]
         w = self._w_cmd.get(())

@@ -30,12 +30,13 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 
 from balloon_common import topics
-from balloon_common.cdr import checked_writer
+from balloon_common.cdr import WriterCache, checked_writer
 from balloon_common.node_util import (
     IdleGc,
     LeanExecutor,
     refuse_unknown_parameters,
     run_node,
+    sec_nsec,
     sec_to_stamp,
 )
 from balloon_common.qos import CLOCK_QOS, DATA_QOS, DECISION_QOS
@@ -54,7 +55,7 @@ from .params import PARAM_SPECS, PlantParams
 from .sim import Plant
 from .watchdog import CommandWatchdog
 
-__all__ = ["NODE_PARAMS", "PlantNode", "main"]
+__all__ = ["NODE_PARAMS", "PlantNode", "main", "run_with"]
 
 # name: (default, low, high, description); validated in PlantNode._node_params
 NODE_PARAMS: dict[str, tuple[float, float, float, str]] = {
@@ -105,6 +106,17 @@ class _TruthRow:
         self.omega_P, self.specific_force_P = b.omega_P[i], b.specific_force_P[i]
         self.encoder, self.tilt, self.tilt_rate = b.encoder[i], b.tilt[i], b.tilt_rate[i]
         self.energy = b.energy[i]
+
+
+def _sensor_truth_template(n: int) -> SensorTruth:
+    """A /plant/sensor_truth of n rows (the shape of its CDR writer)."""
+    st = SensorTruth()
+    st.header.frame_id = "world"
+    st.orientation_p = array("d", [0.0] * (4 * n))
+    st.omega_p = array("d", [0.0] * (3 * n))
+    st.specific_force_imu = array("d", [0.0] * (3 * n))
+    st.tether_to_payload = array("d", [0.0] * (2 * n))
+    return st
 
 
 class PlantNode(Node):
@@ -252,24 +264,13 @@ class PlantNode(Node):
         d.header.frame_id = "world"
         self._w_dist = checked_writer(d, warn)
         self._w_clock = checked_writer(Clock(), warn)
-        self._w_truth: dict[int, object] = {}
-
-    def _truth_writer(self, n: int):
-        if n not in self._w_truth:
-            st = SensorTruth()
-            st.header.frame_id = "world"
-            st.orientation_p = array("d", [0.0] * (4 * n))
-            st.omega_p = array("d", [0.0] * (3 * n))
-            st.specific_force_imu = array("d", [0.0] * (3 * n))
-            st.tether_to_payload = array("d", [0.0] * (2 * n))
-            self._w_truth[n] = checked_writer(st, self.get_logger().warn)
-        return self._w_truth[n]
+        self._w_truth = WriterCache(_sensor_truth_template, warn)
 
     def _state(self, tr) -> tuple:
         """The /plant/state of the current step from its truth ``tr`` (CDR bytes, or a message
         when no writer) and its history entry; its sensor-truth row is appended to the
         pending /plant/sensor_truth."""
-        sec, nanosec = divmod(round(self.step * self.params.dt_plant * 1e9), 1_000_000_000)
+        sec, nanosec = sec_nsec(self.step * self.params.dt_plant)
         seq = self.seq["state"]
         self.seq["state"] += 1
         n = self.plant.nq
@@ -331,7 +332,7 @@ class PlantNode(Node):
         ``between()`` (the plant's run loop lets a composed chain's sensors and controller
         work on them at once, scripts/sil.sh --composed), then the records (state,
         disturbance)."""
-        sec, nanosec = divmod(round(self.step * self.params.dt_plant * 1e9), 1_000_000_000)
+        sec, nanosec = sec_nsec(self.step * self.params.dt_plant)
         tick = self.step % self.steps_per_tick == 0
         if tr is None:
             tr, self._tick_truth = self._tick_truth, None
@@ -434,7 +435,7 @@ class PlantNode(Node):
         n = len(so) // 3
         seq = self.seq["truth"]
         self.seq["truth"] += 1
-        w = self._truth_writer(n)
+        w = self._w_truth.get((n,))
         if w is not None:
             self.pub_truth.publish(
                 w.pack(
@@ -622,13 +623,17 @@ def _run(node: PlantNode, executor) -> int:
     return 0
 
 
-def main(args: list[str] | None = None) -> int:
-    def spin(node: PlantNode) -> int:
-        executor = LeanExecutor()
+def run_with(plant: PlantNode, *others: Node) -> int:
+    """The plant's run loop, in one LeanExecutor with ``others`` (the nodes composed with it
+    in one process: ``chain_node``); its exit code."""
+    executor = LeanExecutor()
+    for node in (plant, *others):
         executor.add_node(node)
-        return _run(node, executor)
+    return _run(plant, executor)
 
-    return run_node(PlantNode, args, spin=spin)
+
+def main(args: list[str] | None = None) -> int:
+    return run_node(PlantNode, args, spin=run_with)
 
 
 if __name__ == "__main__":

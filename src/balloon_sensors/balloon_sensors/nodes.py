@@ -42,7 +42,7 @@ from sensor_msgs.msg import MagneticField
 
 from balloon_common import topics
 from balloon_common.cdr import checked_writer
-from balloon_common.node_util import drop_sim_clock, run_node, sec_to_stamp
+from balloon_common.node_util import drop_sim_clock, run_node, sec_nsec, sec_to_stamp
 from balloon_common.qos import DATA_QOS
 from balloon_msgs.msg import Encoder, SensorSync, SensorTruth, StarTracker
 
@@ -260,7 +260,7 @@ class _SensorShell(Node):
         if k % self._steps_per_tick == 0:
             counts = [self._published[name] for name in self.topics]
             if self._w_sync is not None:
-                sec, nanosec = _sec_nsec(t)
+                sec, nanosec = sec_nsec(t)
                 self._sync_pub.publish(self._w_sync.pack((sec, nanosec, self._sync_seq, *counts)))
                 self._sync_seq += 1
                 return
@@ -412,7 +412,7 @@ class _ImuChannel(_Channel):
             w = np.asarray(m.angular_velocity, float).tolist()
             a = np.asarray(m.linear_acceleration, float).tolist()
             if self._w_imu is not None:
-                sec, nanosec = _sec_nsec(m.stamp)
+                sec, nanosec = sec_nsec(m.stamp)
                 covs = self._covs
                 self.node._send(
                     topics.IMU,
@@ -440,7 +440,7 @@ class _ImuChannel(_Channel):
             self._set_cov(out, "magnetic_field_covariance", m.covariance)
             b = np.asarray(m.magnetic_field, float).tolist()
             if self._w_mag is not None:
-                sec, nanosec = _sec_nsec(m.stamp)
+                sec, nanosec = sec_nsec(m.stamp)
                 self.node._send(
                     topics.MAG,
                     self._w_mag.pack((sec, nanosec, *b, *self._covs["magnetic_field_covariance"])),
@@ -450,11 +450,6 @@ class _ImuChannel(_Channel):
             v = out.magnetic_field
             v.x, v.y, v.z = b
             self.node._send(topics.MAG, out)
-
-
-def _sec_nsec(t: float) -> tuple[int, int]:
-    """(sec, nanosec) of sim time t, as :func:`~balloon_common.node_util.sec_to_stamp`."""
-    return divmod(round(t * 1e9), 1_000_000_000)
 
 
 class StarTrackerNode(_SensorShell):

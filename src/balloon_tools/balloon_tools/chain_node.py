@@ -22,9 +22,9 @@ three. Exit codes as ``plant_node``: 0 done, 2 refused at start (invalid paramet
 from __future__ import annotations
 
 import argparse
-import gc
 import sys
 from pathlib import Path
+from typing import Any
 
 __all__ = ["main"]
 
@@ -54,65 +54,45 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-def main(args: list[str] | None = None) -> int:
-    """Console script ``chain_node``."""
-    import importlib
-
-    import rclpy
-    from rclpy.executors import ExternalShutdownException
-    from rclpy.utilities import remove_ros_args
-
-    from balloon_common.node_util import LeanExecutor, _dump_profile, _profiler
-
-    argv = list(sys.argv if args is None else args)
-    ns = _parser().parse_args(remove_ros_args(argv)[1:])
+def _options(extra: list[str]) -> dict[str, str]:
+    """The parameter file of each node from the non-ROS arguments (exit 2 on an error)."""
+    parser = _parser()
+    ns = parser.parse_args(extra)
     files = {name: getattr(ns, f"{name}_params") for name in CHAIN}
     for name, f in files.items():
         if not Path(f).is_file():
-            print(f"chain_node: error: --{name}-params: no such file '{f}'", file=sys.stderr)
-            return 2
-    try:
-        rclpy.init(args=argv)
-    except Exception as exc:  # rcl: unparsable global --ros-args
-        if not type(exc).__name__.startswith("RCL"):
-            raise
-        print(f"chain_node: error: {str(exc).splitlines()[0]}", file=sys.stderr)
-        return 2
-    nodes = []
-    code = 0
-    profiler = _profiler()
+            parser.error(f"--{name}-params: no such file '{f}'")
+    return files
+
+
+def _build(files: dict[str, str]) -> list[Any]:
+    """The three nodes, each with its own name and node-local parameter file."""
+    import importlib
+
+    nodes: list[Any] = []
     try:
         for name, (module, cls) in CHAIN.items():
             factory = getattr(importlib.import_module(module), cls)
             local = ["--ros-args", "--params-file", files[name], "-r", f"__node:={name}"]
             try:
                 nodes.append(factory(cli_args=local))
-            except Exception as exc:
+            except Exception as exc:  # rcl: an unparsable node-local parameter file
                 if not type(exc).__name__.startswith("RCL"):
                     raise
                 raise ValueError(f"{name}: {str(exc).splitlines()[0]}") from None
-        gc.freeze()
-        executor = LeanExecutor()
-        for node in nodes:
-            executor.add_node(node)
-        from balloon_plant.node import _run
-
-        if profiler is not None:
-            profiler.enable()
-        code = _run(nodes[0], executor)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except (ValueError, TimeoutError) as exc:
-        print(f"chain_node: error: {exc}", file=sys.stderr)
-        code = 2
-    finally:
-        if profiler is not None:
-            profiler.disable()
-            _dump_profile(profiler, "chain")
-        for node in reversed(nodes):
+    except BaseException:
+        for node in reversed(nodes):  # the ones built before the refusal
             node.destroy_node()
-        rclpy.try_shutdown()
-    return code
+        raise
+    return nodes
+
+
+def main(args: list[str] | None = None) -> int:
+    """Console script ``chain_node`` (init, refusals, profiling and clean-up: ``run_node``)."""
+    from balloon_common.node_util import run_node
+    from balloon_plant.node import run_with
+
+    return run_node(_build, args, spin=lambda nodes: run_with(*nodes), options=_options)
 
 
 if __name__ == "__main__":
