@@ -107,59 +107,50 @@ def main() -> int:
         " ".join(cmd),
     )
 
-    # 3. SIL real-time factor, and its CPU cost (much less sensitive to the machine's load)
-    js = tmp / "sil.json"
-    cmd = [
-        py,
-        "scripts/bench_sil.py",
-        "--scenario",
-        "nominal",
-        "--duration",
-        str(sil_dur),
-        "--out",
-        str(tmp / "sil"),
-        "--json",
-        str(js),
-    ]
-    _, _, mb = _run(cmd)
-    peak = max(peak, mb)
-    res = json.loads(js.read_text())
-    row(
-        f"SIL lock-step real-time factor (5 node processes incl. recorder, {sil_dur} s)",
-        res["rtf"],
-        "x real time",
-        " ".join(cmd[1:]),
-        ">= 20x",
+    # 3. SIL real-time factor, and its CPU cost (much less sensitive to the machine's load):
+    #    every node its own process, then plant, sensors and controller composed (chain_node)
+    sil_layouts = (
+        ("sil", [], f" (5 node processes incl. recorder, {sil_dur} s)", ", all processes"),
+        (
+            "silc",
+            ["--", "--composed"],
+            f", --composed (chain + arbiter + recorder, {sil_dur} s)",
+            ", --composed, all processes",
+        ),
     )
-    row(
-        "SIL lock-step CPU, all processes",
-        res["cpu_s_per_sim_s_total"],
-        "CPU s / sim s",
-        " ".join(cmd[1:]),
-        "<= 0.1 (20x on 2 cores)",
-    )
+    for name, extra, rtf_label, cpu_label in sil_layouts:
+        js = tmp / f"{name}.json"
+        cmd = [
+            py,
+            "scripts/bench_sil.py",
+            "--scenario",
+            "nominal",
+            "--duration",
+            str(sil_dur),
+            "--out",
+            str(tmp / name),
+            "--json",
+            str(js),
+            *extra,
+        ]
+        _, _, mb = _run(cmd)
+        peak = max(peak, mb)
+        res = json.loads(js.read_text())
+        row(
+            f"SIL lock-step real-time factor{rtf_label}",
+            res["rtf"],
+            "x real time",
+            " ".join(cmd[1:]),
+            ">= 20x",
+        )
+        row(
+            f"SIL lock-step CPU{cpu_label}",
+            res["cpu_s_per_sim_s_total"],
+            "CPU s / sim s",
+            " ".join(cmd[1:]),
+            "<= 0.1 (20x on 2 cores)",
+        )
     bag = tmp / "sil" / "bag"
-    # the same run with plant, sensors and controller composed in one process (chain_node)
-    jc = tmp / "sil_composed.json"
-    cmdc = [*cmd[: cmd.index("--out")], "--out", str(tmp / "silc"), "--json", str(jc)]
-    cmdc += ["--", "--composed"]
-    _, _, mb = _run(cmdc)
-    peak = max(peak, mb)
-    resc = json.loads(jc.read_text())
-    row(
-        f"SIL lock-step real-time factor, --composed (chain + arbiter + recorder, {sil_dur} s)",
-        resc["rtf"],
-        "x real time",
-        " ".join(cmdc[1:]),
-        ">= 20x",
-    )
-    row(
-        "SIL lock-step CPU, --composed, all processes",
-        resc["cpu_s_per_sim_s_total"],
-        "CPU s / sim s",
-        " ".join(cmdc[1:]),
-        "<= 0.1 (20x on 2 cores)",
-    )
 
     # 4. control tick cost
     cmd = [
@@ -200,54 +191,31 @@ def main() -> int:
         "--json",
         str(js),
     ]
-    _, _, mb = _run(cmd)
-    peak = max(peak, mb)
-    res = json.loads(js.read_text())
-    row(
-        "end-to-end control latency p50 (real time)",
-        res["end_to_end_latency_ms_p50"],
-        "ms",
-        " ".join(cmd[1:]),
+    # (extra arguments, label of the rows or "" for the plain run; only the plain run must
+    # succeed: SCHED_FIFO needs CAP_SYS_NICE)
+    latency_runs = (
+        ([], ""),
+        (["--rt-priority", "20"], ", control chain SCHED_FIFO"),
+        (["--composed"], ", --composed"),
+        (["--composed", "--rt-priority", "20"], ", --composed, SCHED_FIFO"),
     )
-    row(
-        "end-to-end control latency p99 (real time)",
-        res["end_to_end_latency_ms_p99"],
-        "ms",
-        " ".join(cmd[1:]),
-        "< 2 ms",
-    )
-    cmd += ["--rt-priority", "20"]
-    try:
-        _, _, mb = _run(cmd)
-        res = json.loads(js.read_text())
-        for q in ("p50", "p99"):
-            row(
-                f"end-to-end control latency {q} (real time, control chain SCHED_FIFO)",
-                res[f"end_to_end_latency_ms_{q}"],
-                "ms",
-                " ".join(cmd[1:]),
-                "< 2 ms" if q == "p99" else "",
-            )
-    except RuntimeError as exc:  # no CAP_SYS_NICE here
-        print(f"bench: latency with --rt-priority skipped: {str(exc).splitlines()[0]}")
-    composed_runs = (
-        (["--composed"], "--composed"),
-        (["--composed", "--rt-priority", "20"], "--composed, SCHED_FIFO"),
-    )
-    for extra, label in composed_runs:
-        cmdc = [*cmd[: cmd.index("--json") + 2], *extra]
+    for extra, label in latency_runs:
+        cmdl = [*cmd, *extra]
         try:
-            _, _, mb = _run(cmdc)
+            _, _, mb = _run(cmdl)
         except RuntimeError as exc:
-            print(f"bench: latency {label} skipped: {str(exc).splitlines()[0]}")
+            if not extra:
+                raise
+            print(f"bench: latency{label} skipped: {str(exc).splitlines()[0]}")
             continue
+        peak = max(peak, mb)
         res = json.loads(js.read_text())
         for q in ("p50", "p99"):
             row(
-                f"end-to-end control latency {q} (real time, {label})",
+                f"end-to-end control latency {q} (real time{label})",
                 res[f"end_to_end_latency_ms_{q}"],
                 "ms",
-                " ".join(cmdc[1:]),
+                " ".join(cmdl[1:]),
                 "< 2 ms" if q == "p99" else "",
             )
 

@@ -215,7 +215,7 @@ class IdleGc:
     sensor step or a control tick, for up to several ms. A real-time loop calls :meth:`idle`
     in its idle time (after a step's work, before waiting for the next step): the young
     generation then, the middle one every ``mid_every`` calls and a full collection every
-    ``full_every`` (start-up objects are frozen by :func:`run_node` / ``chain_node``); the
+    ``full_every`` (start-up objects are frozen by :func:`run_node`); the
     automatic collector is off meanwhile and back on after :meth:`close`.
     """
 
