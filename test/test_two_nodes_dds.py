@@ -90,13 +90,18 @@ def test_plant_and_imu_processes_exchange_messages(procs, ros_env, tmp_path, lis
     stamps = np.array([m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec for m in states])
     np.testing.assert_allclose(np.diff(stamps), 0.01, atol=1e-9)
     assert all(m.damper_fitted is False for m in states)
-    # real time paces every plant step: consecutive states are written one plant step (10 ms)
-    # of wall time apart (it was: the five steps of a control period at once, 4 of 5 gaps
-    # below 1 ms, the truth up to 40 ms ahead of the wall clock); a step late on a shared
-    # machine is caught up by a short gap, so only most gaps are 10 ms
+    # real time paces every plant step: state k is written when the wall clock reaches its
+    # sim time (it was: the five steps of a control period at once, 4 of 5 gaps below 1 ms,
+    # the truth up to 40 ms ahead of the wall clock). A step held up on a shared machine is
+    # caught up by short gaps (CI once stalled 0.2 s at start, so 23 % of the gaps were short),
+    # so the check is on lateness, not on gaps: wall minus sim time of each state, less its
+    # minimum over the run (the pacing anchor) is 0 for a paced state and a few ms after a
+    # stall; with bursts of five its median would be 20 ms, the truth running ahead.
+    offset = np.array(written) * 1e-9 - stamps
+    lateness = offset - offset.min()
+    assert np.median(lateness) < 0.01, np.percentile(lateness, [10, 50, 90])
     gaps = np.diff(np.array(written)) * 1e-9
-    assert abs(np.median(gaps) - 0.01) < 1e-3, np.median(gaps)
-    assert np.mean(gaps < 0.005) < 0.2, np.sort(gaps)[:20]
+    assert np.median(gaps) > 0.005, np.sort(gaps)[:20]  # bursts: median gap below 1 ms
     assert max(abs(m.delta_1) for m in states) == 0.0
     # IMU vs truth of the same stamp (the IMU samples the truth it received): the accelerometer
     # reads the plant's specific force within bias + noise (KVH-1775 class: a few mg), the gyro
