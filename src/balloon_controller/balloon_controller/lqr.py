@@ -53,6 +53,7 @@ __all__ = [
     "closed_loop_full",
     "default_weights_path",
     "design_lqr",
+    "lean_response",
     "load_gains",
     "load_weights",
     "lqr_verified",
@@ -60,6 +61,7 @@ __all__ = [
     "params_hash",
     "reduce_model",
     "save_gains",
+    "weights_path",
 ]
 
 #: coordinates of each axis in the order of the reduced state; the damper coordinate is optional
@@ -112,9 +114,24 @@ def default_weights_path() -> Path:
     return Path(str(resources.files("balloon_controller") / "config" / "lqr_weights.yaml"))
 
 
+def weights_path(path: str | Path | None = None) -> Path:
+    """The weights file ``path`` names: the packaged default for None or ""; a bare file name
+    that is no file here but one of the packaged ``config/*.yaml`` (``lqr_weights_lean.yaml``,
+    ``lqr_weights_fast.yaml``) is that packaged file; anything else is taken as given."""
+    if not path:
+        return default_weights_path()
+    p = Path(path)
+    if not p.is_file() and p.name == str(path):
+        packaged = default_weights_path().parent / p.name
+        if packaged.is_file():
+            return packaged
+    return p
+
+
 def load_weights(path: str | Path | None = None) -> LqrWeights:
-    """Load ``lqr.*`` from a ROS 2 parameter file; every weight >= 0 and finite, r_u > 0."""
-    path = Path(path) if path is not None else default_weights_path()
+    """Load ``lqr.*`` from a ROS 2 parameter file (:func:`weights_path`: a packaged one by its
+    bare name); every weight >= 0 and finite, r_u > 0."""
+    path = weights_path(path)
     flat = read_ros_params(path)
     qa, qr = {}, {}
     known = {"lqr.q_scale", "lqr.r_u"}
@@ -610,6 +627,43 @@ def design_lqr(
         K_delta=K_delta,
         report=report,
     )
+
+
+def lean_response(rm: ReducedModel, G: np.ndarray) -> dict[str, float]:
+    """Steady state of one axis' closed loop ``u = -G x`` under a uniform lean (linear model).
+
+    In accelerating air the apparent gravity tilts by lambda (``tan lambda = a / g``); balloon,
+    tether and payload then hang along it: the open-loop equilibrium ``x_lam`` has every
+    absolute angle at lambda and the relative coordinates (stroke, damper ball) at 0. About it
+    the dynamics are those of ``A`` (first order), while the controller still reads the angles
+    from the true vertical: ``u = -G (x_lam + dx)``, so ``dx = (A - B G)^-1 B G x_lam`` at steady
+    state. Per radian of lean it returns ``payload_tilt`` (the payload's angle from the vertical
+    that stays: 0 would hold it vertical), ``delta`` (the stroke used [m]) and
+    ``delta_vertical`` (the stroke that holds the payload vertical [m], from the static
+    sensitivity of the payload angle to the stroke, ``payload_per_delta`` [rad/m]).
+    """
+    names = list(rm.state_names)
+    na = len(names) // 2
+    i_d = next(i for i, n in enumerate(names[:na]) if n.startswith("delta_"))
+    i_p = next(i for i, n in enumerate(names[:na]) if n.startswith(("theta_P", "phi_P")))
+    x_lam = np.zeros(len(names))
+    for i, n in enumerate(names[:na]):
+        if n.startswith(("theta_", "phi_")):  # absolute angles of balloon, tether, payload
+            x_lam[i] = 1.0
+    G = np.asarray(G, float).reshape(1, -1)
+    dx = np.linalg.solve(rm.A - rm.B @ G, rm.B @ (G @ x_lam))
+    x = x_lam + dx
+    # static sensitivity: the free angles' equilibrium per metre of stroke (rates 0, u = 0)
+    free = [i for i in range(na) if i != i_d]
+    Aqq = rm.A[na:, :na]
+    q_f = np.linalg.solve(Aqq[np.ix_(free, free)], -Aqq[free, i_d])
+    s_p = float(q_f[free.index(i_p)])
+    return {
+        "payload_tilt": float(x[i_p]),
+        "delta": float(x[i_d]),
+        "payload_per_delta": s_p,
+        "delta_vertical": -1.0 / s_p,
+    }
 
 
 def measurement_matrix(rm: ReducedModel) -> tuple[np.ndarray, list[str]]:

@@ -140,3 +140,54 @@ def test_weather_does_not_invalidate_gains(plant_params):
     g = gains(False)
     calm = dataclasses.replace(plant_params, wind_scale=0.1, gw_scale=0.2, seed=7)
     g.check_params(calm, damper=False)
+
+
+def test_packaged_weights_by_bare_name_and_refusal(tmp_path, monkeypatch):
+    """``controller.weights_file: lqr_weights_lean.yaml`` names the packaged file; a bare name
+    that is neither a file here nor packaged is refused with its name; a local file of the same
+    name wins over the packaged one."""
+    from balloon_controller.lqr import default_weights_path, load_weights, weights_path
+
+    monkeypatch.chdir(tmp_path)
+    lean = load_weights("lqr_weights_lean.yaml")
+    assert lean.q_angle["tether"] == 0.0 and lean.q_rate["tether"] == 0.0
+    assert lean.q_angle["payload"] == load_weights().q_angle["payload"] == 10.0
+    assert weights_path("lqr_weights_lean.yaml").parent == default_weights_path().parent
+    assert weights_path(None) == weights_path("") == default_weights_path()
+    with pytest.raises((OSError, ValueError), match=r"no_such_weights\.yaml"):
+        load_weights("no_such_weights.yaml")
+    local = tmp_path / "lqr_weights_lean.yaml"
+    local.write_text("/**:\n  ros__parameters:\n    lqr: {q_payload: 3.0}\n")
+    assert load_weights("lqr_weights_lean.yaml").q_angle["payload"] == 3.0
+
+
+@pytest.mark.parametrize("damper", [False, True], ids=["no_damper", "damper"])
+def test_lean_response_proportional_lqr_keeps_part_of_the_lean(damper):
+    """In accelerating air the system hangs along the apparent gravity, a uniform lean lambda.
+    The proportional LQR cannot hold the payload vertical there: at steady state it keeps a
+    fixed fraction of the lean, because its gains on the balloon and tether angles push back
+    against a lean the capsule has no authority over. Weighting the tether angle (the paper's
+    weights) makes that fraction larger; without that weight (``lqr_weights_lean.yaml``) it
+    is smaller, and the stroke used is closer to the one that holds the payload vertical.
+    The static sensitivity of the payload angle to the stroke is the README's figure: 4.5 deg
+    per 0.2 m without the damper."""
+    from balloon_controller.lqr import design_lqr, lean_response, load_weights
+
+    p, lm = _model(damper)
+    rm = reduced_models(damper)
+    paper = {ax: lean_response(rm[ax], g.G) for ax, g in gains(damper).axes.items()}
+    lean_g = design_lqr(p, load_weights("lqr_weights_lean.yaml"), damper=damper, model=lm)
+    lean = {ax: lean_response(rm[ax], g.G) for ax, g in lean_g.axes.items()}
+    for ax in ("pitch", "roll"):
+        a, b = paper[ax], lean[ax]
+        # nearly the same physics on both axes (roll: mirrored signs, other inertias)
+        assert a["payload_tilt"] == pytest.approx(paper["pitch"]["payload_tilt"], rel=1e-3)
+        assert 0.35 < a["payload_tilt"] < 0.45  # 38-42 % of the lean stays on the payload
+        assert 0.2 < b["payload_tilt"] < 0.3 < a["payload_tilt"]
+        # stroke used: towards the one that holds the payload vertical, short of it
+        assert 0 < a["delta"] / a["delta_vertical"] < b["delta"] / b["delta_vertical"] < 1
+        # payload_tilt = 1 + payload_per_delta * delta (the static line through the lean)
+        assert b["payload_tilt"] == pytest.approx(1 + b["payload_per_delta"] * b["delta"], abs=1e-6)
+    if not damper:
+        s = abs(paper["pitch"]["payload_per_delta"])
+        assert math.degrees(0.2 * s) == pytest.approx(4.5, abs=0.05)

@@ -443,6 +443,7 @@ def prepare_params(params_dir: Path, out: Path, overrides: dict[str, Any]) -> di
     """Write OUT/params/{controller,arbiter,recorder}.yaml from the run's files + overrides."""
     import yaml
 
+    from balloon_controller.lqr import weights_path
     from balloon_controller.params import SPEC, load_config
 
     dst = out / "params"
@@ -454,6 +455,8 @@ def prepare_params(params_dir: Path, out: Path, overrides: dict[str, Any]) -> di
             _set_nested(p, name, value)
         for key in ("plant_params_file", "controller.gains_file", "controller.weights_file"):
             f = _get_nested(p, key, "")
+            if key == "controller.weights_file" and f and weights_path(f).is_file():
+                continue  # a file here or a packaged one by its bare name (lqr.weights_path)
             if f and not Path(f).is_file():
                 moved = params_dir / Path(f).name  # run directory moved since the flight
                 if not moved.is_file():
