@@ -195,13 +195,15 @@ class ControllerNode(Node):
             )
         self.cfg = cfg
         self.damper = bool(own["damper"])
-        self.params, self.gains, self.models, _ = design_or_load_gains(cfg, own)
+        self.params, self.gains, self.models, lm = design_or_load_gains(cfg, own)
         self.ctl = Controller(
             self.gains, cfg.controller, plant_params=self.params, damper=self.damper
         )
         self.perfect = cfg.estimator.perfect_measurement
         self.est = (
-            TruthEstimator(self.models) if self.perfect else Estimator(self.models, cfg.estimator)
+            TruthEstimator(self.models, coords=lm.coords)
+            if self.perfect
+            else Estimator(self.models, cfg.estimator)
         )
         self.dt = float(own["dt_plant"])
         self.dt_ns = round(self.dt * 1e9)

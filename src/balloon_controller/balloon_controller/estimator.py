@@ -1234,17 +1234,56 @@ class TruthEstimator:
 
     Every output carries ``perfect_measurement=True``. ``idx`` maps each axis' reduced state to
     the full state x = [q, q_dot] of the plant.
+
+    Frames: the controller's axes are the payload's (the capsule moves along payload x and y),
+    so the balloon and tether angles are given in the payload's yaw frame, as the real sensors
+    see them (star tracker and encoder are payload-mounted). The plant's coordinates are not:
+    the tether's ``phi_T, theta_T`` are angles from the inertial vertical in inertial axes, the
+    balloon's ``phi_B, theta_B`` are in its own yaw frame (``psi_B``). With ``coords`` (the
+    plant's coordinate names) each tilt pair is rotated by the yaw difference ``d = psi_P -
+    psi_X`` (small-angle tilt vector, ``[phi', theta'] = [[c, s], [-s, c]] [phi, theta]``, rates
+    with the ``d_dot`` term). Without the rotation (before 2026-12-13) the perfect-measurement
+    runs did worse than the real estimator once the payload yawed: at 0.65 m/s^2 of air
+    acceleration (wind x0.4 turning in 2 min) the tilt rms over the last 120 s was 2.3-3.2 deg
+    and no drop, against 0.80 deg and drops at 219-229 s with it (``docs/control.md`` §6).
     """
 
     perfect_measurement = True
 
-    def __init__(self, models: dict[str, ReducedModel]) -> None:
+    def __init__(
+        self, models: dict[str, ReducedModel], coords: tuple[str, ...] | list[str] | None = None
+    ) -> None:
         self.models = models
         self.xfull: np.ndarray | None = None
         self.t = -math.inf
+        self._rot: tuple | None = None  # (n, psi_P, [(psi_X or None, phi_X, theta_X)])
+        if coords is not None and "psi_P" in coords:
+            c = list(coords)
+            pairs = [
+                (
+                    c.index(f"psi_{b}") if f"psi_{b}" in c else None,
+                    c.index(f"phi_{b}"),
+                    c.index(f"theta_{b}"),
+                )
+                for b in ("B", "T")
+                if f"phi_{b}" in c and f"theta_{b}" in c
+            ]
+            self._rot = (len(c), c.index("psi_P"), pairs)
 
     def add_truth(self, t: float, q: np.ndarray, qd: np.ndarray) -> None:
-        self.xfull = np.concatenate([np.asarray(q, float), np.asarray(qd, float)])
+        q = np.array(q, float)
+        qd = np.array(qd, float)
+        if self._rot is not None and q.shape[0] == self._rot[0]:
+            _, i_psi, pairs = self._rot
+            for j_psi, j_phi, j_th in pairs:
+                d = q[i_psi] - (q[j_psi] if j_psi is not None else 0.0)
+                dd = qd[i_psi] - (qd[j_psi] if j_psi is not None else 0.0)
+                c, s = math.cos(d), math.sin(d)
+                ph, th, phd, thd = q[j_phi], q[j_th], qd[j_phi], qd[j_th]
+                q[j_phi], q[j_th] = c * ph + s * th, -s * ph + c * th
+                qd[j_phi] = c * phd + s * thd + dd * (-s * ph + c * th)
+                qd[j_th] = -s * phd + c * thd + dd * (-c * ph - s * th)
+        self.xfull = np.concatenate([q, qd])
         self.t = t
 
     def set_command(self, t: float, u) -> None:  # interface parity with Estimator

@@ -249,3 +249,44 @@ def test_gyro_kinematics_is_the_identity_before_the_first_tick_and_when_off(mode
     off.f["roll"].x[off.f["roll"].i_pay] = 0.05
     off.set_command(0.0, (0.0, 0.0))
     assert off._euler_rates(0.1, -0.2, 0.3) == (0.1, -0.2)
+
+
+def test_truth_estimator_gives_balloon_and_tether_angles_in_the_payload_yaw_frame():
+    """Perfect measurement: the controller's axes are the payload's, so a tether lean of 0.1 rad
+    about inertial y (theta_T) is a lean about the payload's x axis (roll, phi) once the payload
+    has yawed 90 deg; the balloon's angles are turned by the yaw difference psi_P - psi_B; the
+    rates get the yaw-rate term (a fixed inertial lean seen from a yawing payload turns); the
+    payload's own angles and the stroke are unchanged. Without the plant's coordinates nothing
+    is turned (the truth as given)."""
+    from conftest import _model
+
+    from balloon_controller.estimator import TruthEstimator
+
+    _, lm = _model(False)
+    coords = list(lm.coords)
+    models = reduced_models(False)
+    n = len(coords)
+    q, qd = np.zeros(n), np.zeros(n)
+    ix = {c: i for i, c in enumerate(coords)}
+    q[ix["theta_T"]] = 0.1
+    q[ix["psi_P"]] = math.pi / 2
+    q[ix["phi_B"]], q[ix["psi_B"]] = 0.02, math.pi / 2  # balloon yawed with the payload
+    q[ix["theta_P"]], q[ix["delta_1"]] = 0.01, 0.05
+    qd[ix["psi_P"]] = 0.01  # [rad/s] payload yaw rate
+    est = TruthEstimator(models, coords=coords)
+    est.add_truth(0.0, q, qd)
+    e = est.estimate(0.0)
+
+    def val(ax, name):
+        return e.x[ax][list(e.names[ax]).index(name)]
+
+    assert val("roll", "phi_T") == pytest.approx(0.1, abs=1e-15)
+    assert val("pitch", "theta_T") == pytest.approx(0.0, abs=1e-15)
+    assert val("roll", "phi_B") == pytest.approx(0.02, abs=1e-15)  # same yaw: not turned
+    assert val("pitch", "theta_P") == 0.01 and val("pitch", "delta_1") == 0.05
+    # d/dt of the lean in the turning frame: d_dot * (-c phi - s theta) = 0.01 * -0.1
+    assert val("pitch", "theta_T_dot") == pytest.approx(-1e-3, rel=1e-12)
+    plain = TruthEstimator(models)
+    plain.add_truth(0.0, q, qd)
+    e0 = plain.estimate(0.0)
+    assert e0.x["pitch"][list(e0.names["pitch"]).index("theta_T")] == 0.1

@@ -367,7 +367,9 @@ def run(
         gains = design_lqr(params, w, damper=damper, model=lm)
     t_design = time.perf_counter() - t_design
     controller = Controller(gains, fsw.controller, plant_params=params, damper=damper)
-    est_core = TruthEstimator(models) if perfect else Estimator(models, fsw.estimator)
+    est_core = (
+        TruthEstimator(models, coords=plant.coords) if perfect else Estimator(models, fsw.estimator)
+    )
     Acl = {ax: models[ax].A - models[ax].B @ gains.axes[ax].G for ax in models}
     ia = {ax: models[ax].index(models[ax].coords[2]) for ax in models}
     ir = {ax: models[ax].index(models[ax].coords[2] + "_dot") for ax in models}
