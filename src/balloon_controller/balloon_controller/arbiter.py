@@ -2,8 +2,10 @@
 
 Conditions (with margin for the estimate's uncertainty, k_sigma, default 3)::
 
-    tilt + k * sigma_tilt  < tilt_max        (0.5 deg)
-    rate + k * sigma_rate  < tilt_rate_max   (0.1 deg/s)
+    tilt + k * sigma_tilt  < tilt_max                                   (0.5 deg)
+    rate + k * sigma_rate  < tilt_rate_max - tilt_rate_allowance        (0.1 deg/s - 0)
+
+(the allowance, default 0, covers model error the filter's sigma does not: docs/control.md §5)
 
 held continuously for ``dwell_s`` on inputs that are OK: estimate valid, finite, not older than
 ``max_estimate_age_s``, backed by a VALID star-tracker frame exposed at most ``max_star_age_s``
@@ -164,6 +166,8 @@ class Arbiter:
         self.predictor = predictor
         self.tilt_lim = math.radians(p.tilt_max_deg)
         self.rate_lim = math.radians(p.tilt_rate_max_deg_s)
+        # the limit the estimate is held to: the requirement less the model-error allowance
+        self.rate_cond = self.rate_lim - math.radians(p.tilt_rate_allowance_deg_s)
         self.window_start: float | None = None
         self.released: Release | None = None
         self.first_window: float | None = None
@@ -229,7 +233,7 @@ class Arbiter:
         else:
             tilt_m = math.nan
         if est is not None and isf(est.tilt_rate) and isf(est.tilt_rate_sigma):
-            rate_m = self.rate_lim - (est.tilt_rate + k * est.tilt_rate_sigma)
+            rate_m = self.rate_cond - (est.tilt_rate + k * est.tilt_rate_sigma)
         else:
             rate_m = math.nan
         tilt_ok = bool(tilt_m > 0)
@@ -254,6 +258,11 @@ class Arbiter:
                     f"release: tilt margin {math.degrees(tilt_m):.3f} deg, rate margin "
                     f"{math.degrees(rate_m):.4f} deg/s held {dwell:.2f} s >= dwell "
                     f"{p.dwell_s:.2f} s at {k:g} sigma"
+                    + (
+                        f" and {p.tilt_rate_allowance_deg_s:g} deg/s rate allowance"
+                        if p.tilt_rate_allowance_deg_s
+                        else ""
+                    )
                 )
                 release = Release(
                     t=t,
@@ -290,7 +299,7 @@ class Arbiter:
         ):
             if predict or self._eta_t is None:
                 self._eta = self.predictor.eta(
-                    est.x, self.tilt_lim, self.rate_lim, est.tilt_sigma, est.tilt_rate_sigma, k
+                    est.x, self.tilt_lim, self.rate_cond, est.tilt_sigma, est.tilt_rate_sigma, k
                 )
                 self._eta_t = t
             # between predictions report the held prediction, aged

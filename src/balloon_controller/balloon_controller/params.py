@@ -208,6 +208,13 @@ SPEC: dict[str, tuple[Any, type, tuple[float, float] | None, str]] = {
     "arbiter.tilt_max_deg": (0.5, float, (0.0, 10.0), "drop condition: tilt below [deg]"),
     "arbiter.tilt_rate_max_deg_s": (0.1, float, (0.0, 10.0), "drop condition: rate below [deg/s]"),
     "arbiter.k_sigma": (3.0, float, (0.0, 10.0), "uncertainty multiple for the margins [-]"),
+    "arbiter.tilt_rate_allowance_deg_s": (
+        0.0,
+        float,
+        (0.0, 1.0),
+        "model-error allowance: the rate must stay this far below tilt_rate_max_deg_s on top of "
+        "k_sigma sigma (the filter's sigma does not cover model error in strong weather) [deg/s]",
+    ),
     "arbiter.dwell_s": (2.0, float, (0.0, 600.0), "conditions must hold this long [s]"),
     "arbiter.status_rate_hz": (20.0, float, (0.1, 200.0), "drop status rate [Hz]"),
     "arbiter.armed": (True, bool, None, "release permitted by the operator"),
@@ -347,6 +354,7 @@ class ArbiterParams:
     tilt_max_deg: float
     tilt_rate_max_deg_s: float
     k_sigma: float
+    tilt_rate_allowance_deg_s: float
     dwell_s: float
     status_rate_hz: float
     armed: bool

@@ -92,3 +92,28 @@ def test_status_rate_is_steady():
     arb = Arbiter(AP)
     due = [k * DT for k in range(200) if arb.status_due(k * DT)]
     assert np.allclose(np.diff(due), 1.0 / AP.status_rate_hz)
+
+
+def test_rate_allowance_holds_the_estimate_further_below_the_limit():
+    """``arbiter.tilt_rate_allowance_deg_s``: an estimated rate of 0.08 deg/s with a sigma of
+    0.001 deg/s is released on by default (0.08 + 0.003 < 0.1) and never with a 0.02 deg/s
+    allowance (0.083 > 0.08); the margin reports the allowance, the limit stays the
+    requirement, the release reason names it."""
+    import dataclasses
+
+    def fly(p):
+        arb = Arbiter(p)
+        for k in range(int(10 / DT)):
+            st, rel = arb.update(k * DT, _est(k * DT, rate_deg=0.08), MODE_CONTROL)
+            if rel:
+                return st, rel
+        return st, None
+
+    st, rel = fly(AP)
+    assert rel is not None and "allowance" not in rel.reason
+    st, rel = fly(dataclasses.replace(AP, tilt_rate_allowance_deg_s=0.02))
+    assert rel is None and st.state == STATE_WAITING
+    assert math.degrees(st.tilt_rate_limit) == pytest.approx(0.1)
+    assert math.degrees(st.tilt_rate_margin) == pytest.approx(0.1 - 0.02 - 0.083, abs=1e-12)
+    st, rel = fly(dataclasses.replace(AP, tilt_rate_allowance_deg_s=0.01))
+    assert rel is not None and "0.01 deg/s rate allowance" in rel.reason

@@ -168,7 +168,8 @@ def test_lean_response_proportional_lqr_keeps_part_of_the_lean(damper):
     fixed fraction of the lean, because its gains on the balloon and tether angles push back
     against a lean the capsule has no authority over. Weighting the tether angle (the paper's
     weights) makes that fraction larger; without that weight (``lqr_weights_lean.yaml``) it
-    is smaller, and the stroke used is closer to the one that holds the payload vertical.
+    is smaller, and the stroke used is closer to the one that holds the payload vertical;
+    with Q x10 as well (``lqr_weights_lean_fast.yaml``) it is below 7 %.
     The static sensitivity of the payload angle to the stroke is the README's figure: 4.5 deg
     per 0.2 m without the damper."""
     from balloon_controller.lqr import design_lqr, lean_response, load_weights
@@ -188,6 +189,10 @@ def test_lean_response_proportional_lqr_keeps_part_of_the_lean(damper):
         assert 0 < a["delta"] / a["delta_vertical"] < b["delta"] / b["delta_vertical"] < 1
         # payload_tilt = 1 + payload_per_delta * delta (the static line through the lean)
         assert b["payload_tilt"] == pytest.approx(1 + b["payload_per_delta"] * b["delta"], abs=1e-6)
+    # Q x10 on top (lqr_weights_lean_fast.yaml): almost the whole stroke that holds it vertical
+    lf = design_lqr(p, load_weights("lqr_weights_lean_fast.yaml"), damper=damper, model=lm)
+    r = lean_response(rm["pitch"], lf.axes["pitch"].G)
+    assert 0 < r["payload_tilt"] < 0.07 and 0.9 < r["delta"] / r["delta_vertical"] < 1
     if not damper:
         s = abs(paper["pitch"]["payload_per_delta"])
         assert math.degrees(0.2 * s) == pytest.approx(4.5, abs=0.05)

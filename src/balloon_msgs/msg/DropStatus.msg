@@ -6,7 +6,7 @@ float64 tilt_limit                    # [rad] requirement (0.5 deg)
 float64 tilt_margin                   # [rad] tilt_limit - (tilt + k_sigma*sigma); > 0 means met with margin
 float64 tilt_rate                     # [rad/s] estimated tilt rate
 float64 tilt_rate_limit               # [rad/s] requirement (0.1 deg/s)
-float64 tilt_rate_margin              # [rad/s] tilt_rate_limit - (rate + k_sigma*sigma)
+float64 tilt_rate_margin              # [rad/s] tilt_rate_limit - allowance - (rate + k_sigma*sigma); allowance: arbiter.tilt_rate_allowance_deg_s (default 0)
 float64 k_sigma                       # [-] uncertainty multiple applied to the margins
 bool tilt_ok                          # [-] tilt condition met with margin
 bool tilt_rate_ok                     # [-] tilt rate condition met with margin

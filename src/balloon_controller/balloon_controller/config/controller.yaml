@@ -58,6 +58,7 @@
       tilt_max_deg:           0.5        # drop condition: tilt below [deg]
       tilt_rate_max_deg_s:    0.1        # drop condition: rate below [deg/s]
       k_sigma:                3.0        # uncertainty multiple for the margins [-]
+      tilt_rate_allowance_deg_s: 0.0     # model-error allowance: the rate must stay this far below tilt_rate_max_deg_s on top of k_sigma sigma (the filter's sigma does not cover model error in strong weather) [deg/s]
       dwell_s:                2.0        # conditions must hold this long [s]
       status_rate_hz:         20.0       # drop status rate [Hz]
       armed:                  true       # release permitted by the operator
