@@ -288,3 +288,17 @@ def test_safe_mode_entries_are_counted_in_the_metrics(tmp_path):
     assert "imu stale" in m["first_safe_reason"]
     calm = run("nominal", duration=12.0, seed=1)
     assert calm["safe_entries"] == 0 and calm["first_safe_s"] is None
+
+
+def test_flight_law_scenario_flies_the_lean_fast_weights_with_the_allowance():
+    """``nominal-lean-fast``: the packaged weights named bare in the scenario are the ones
+    designed with (no tether weight, Q x10), the arbiter holds the rate 0.02 deg/s further below
+    the limit, and the release comes about twice as early as with the paper's law (91.7 s
+    against 187.75 s, docs/control.md §2) with the true state inside the requirement."""
+    m = run("nominal-lean-fast", duration=120.0, seed=1, stop_on_release=True)
+    w = m["weights"]
+    assert w["q_angle"]["tether"] == 0.0 and w["q_rate"]["tether"] == 0.0 and w["q_scale"] == 10.0
+    assert "0.02 deg/s rate allowance" in m["release_reason"]
+    assert 85.0 < m["release_time_s"] < 100.0
+    assert m["release_true_meets_requirement"]
+    assert m["release_true_tilt_rate_deg_s"] < 0.1 - 0.02  # the allowance, seen in the truth
