@@ -50,7 +50,7 @@ def run_design(args) -> int:
     from balloon_plant.model import linear_model
     from balloon_plant.params import load_plant_params
 
-    from .lqr import LqrError, design_lqr, dlqr_check, load_weights, save_gains
+    from .lqr import LqrError, design_lqr, dlqr_check, lean_response, load_weights, save_gains
 
     try:
         params = load_plant_params(args.params)
@@ -78,9 +78,11 @@ def run_design(args) -> int:
     rep["zoh_20hz_max_abs_z"] = {}
     lm = linear_model(params, gains.damper)
     A, B, E = lm.state_space(params.K_delta)
+    rep["lean_response"] = {}
     for ax, g in gains.axes.items():
         rm = reduce_model(A, B, E, lm.coords, ax)
         rep["zoh_20hz_max_abs_z"][ax] = float(max(abs(dlqr_check(rm.A, rm.B, g.G, dt))))
+        rep["lean_response"][ax] = lean_response(rm, g.G)
     save_gains(gains, args.out)
     if args.json:
         print(
@@ -144,6 +146,14 @@ def format_report(gains, rep) -> str:
             f"   Riccati residual {a['riccati_residual']:.2e}; ZOH 20 Hz 1 - max|z| = "
             f"{1 - rep['zoh_20hz_max_abs_z'][ax]:.3e} (> 0: stable)"
         )
+        lr = rep.get("lean_response", {}).get(ax)
+        if lr:
+            lines.append(
+                f"   steady state under a uniform lean of the apparent gravity (accelerating "
+                f"air): the payload keeps {lr['payload_tilt']:.3f} of it, stroke "
+                f"{abs(lr['delta']):.3f} m/rad of the {abs(lr['delta_vertical']):.3f} m/rad that "
+                "hold it vertical (docs/control.md §2, 'Weights in accelerating air')"
+            )
         lines.append("   open loop -> closed loop (reduced):")
         for m in a["closed_loop"]:
             lines.append(
