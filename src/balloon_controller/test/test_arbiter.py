@@ -96,7 +96,7 @@ def test_status_rate_is_steady():
 
 def test_rate_allowance_holds_the_estimate_further_below_the_limit():
     """``arbiter.tilt_rate_allowance_deg_s``: an estimated rate of 0.08 deg/s with a sigma of
-    0.001 deg/s is released on by default (0.08 + 0.003 < 0.1) and never with a 0.02 deg/s
+    0.001 deg/s is released on without allowance (0.08 + 0.003 < 0.1) and never with a 0.02 deg/s
     allowance (0.083 > 0.08); the margin reports the allowance, the limit stays the
     requirement, the release reason names it."""
     import dataclasses
@@ -109,7 +109,7 @@ def test_rate_allowance_holds_the_estimate_further_below_the_limit():
                 return st, rel
         return st, None
 
-    st, rel = fly(AP)
+    st, rel = fly(dataclasses.replace(AP, tilt_rate_allowance_deg_s=0.0))
     assert rel is not None and "allowance" not in rel.reason
     st, rel = fly(dataclasses.replace(AP, tilt_rate_allowance_deg_s=0.02))
     assert rel is None and st.state == STATE_WAITING
