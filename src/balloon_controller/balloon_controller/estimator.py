@@ -188,7 +188,13 @@ class AxisFilter:
         self.i_tet_rate = names.index(c[1] + "_dot")
         self.i_del = names.index(c[3])
         self.i_del_rate = names.index(c[3] + "_dot")
+        self.i_bal = names.index(c[0])
+        self.i_bal_rate = names.index(c[0] + "_dot")
         self.i_bias = n
+        # the states the yaw-frame rotation turns (SHIFTS order), as a table for the programs
+        self.s_idx = np.array(
+            [self.i_tet, self.i_tet_rate, self.i_bal, self.i_bal_rate], dtype=np.int64
+        )
         self.h = {
             "gyro": self._row({self.i_pay_rate: 1.0, self.i_bias: 1.0}),
             "star": self._row({self.i_pay: 1.0}),
@@ -221,6 +227,8 @@ class AxisFilter:
         # len(KINDS) = the bias inflation of update("bias_inflate", ...))
         self.code = {k: i for i, k in enumerate(self.KINDS)}
         self.code["bias_inflate"] = len(self.KINDS)
+        for j, k in enumerate(self.SHIFTS):
+            self.code[k] = len(self.KINDS) + 1 + j
         self.h_cnt = np.array([self.hs[k][0].shape[0] for k in self.KINDS], dtype=np.int64)
         w = int(self.h_cnt.max())
         self.h_idx = np.zeros((len(self.KINDS), w), dtype=np.int64)
@@ -244,6 +252,8 @@ class AxisFilter:
 
     #: measurement kinds of :meth:`update` in the order of the program codes (kf_kernels)
     KINDS = ("gyro", "star", "encoder", "act_pos", "act_vel")
+    #: mean shifts of :meth:`update` (the yaw-frame rotation; codes after "bias_inflate")
+    SHIFTS = ("shift_tet", "shift_tet_rate", "shift_bal", "shift_bal_rate")
 
     def run(
         self, code: np.ndarray, z: np.ndarray, r: np.ndarray, snap: np.ndarray
@@ -262,6 +272,7 @@ class AxisFilter:
             self.h_cnt,
             self.v_inf,
             self.w_inf,
+            self.s_idx,
             code,
             z,
             r,
@@ -285,6 +296,11 @@ class AxisFilter:
         ``sqrt(z)`` that the filter took for payload rate (the gyro measures rate + bias): the
         rate error is +jump, the bias error -jump (``P += z v v'``, ``v = e_rate - e_bias``), and
         the payload angle has drifted by up to jump x ``sqrt(r)`` seconds (``+ z r`` on it)."""
+        if kind in _SHIFT_J:  # the yaw-frame rotation: a shift of the mean, P unchanged
+            x = self.x.copy()
+            x[self.s_idx[_SHIFT_J[kind]]] += float(z)
+            self.x = x
+            return 0.0
         if kind == "bias_inflate":
             v = np.zeros(self.n)
             v[self.i_pay_rate] = v[self.i_tet_rate] = 1.0
@@ -320,6 +336,13 @@ _AXIS_ANGLE = {"pitch": 1, "roll": 0}  # index into (phi, theta)
 _AXIS_ACT = {"pitch": 0, "roll": 1}
 
 
+_SHIFT_J = {k: j for j, k in enumerate(AxisFilter.SHIFTS)}
+#: kinds without a normalised innovation (not recorded in ``Estimator.nis``)
+_NO_NIS = frozenset(("bias_inflate", *AxisFilter.SHIFTS))
+#: program codes of the shifts (the same on both axes: AxisFilter.code)
+_SHIFT_CODES = tuple(len(AxisFilter.KINDS) + 1 + j for j in range(len(AxisFilter.SHIFTS)))
+
+
 @dataclass(slots=True)
 class _Step:
     t: float
@@ -339,25 +362,35 @@ _ENC_ACT_CODES = (
 )
 
 
-def _gyro_program(n_pred: tuple[int, ...], extra: tuple[int, ...] = ()) -> tuple[np.ndarray, ...]:
-    """(code, snap, predict positions, update positions) of the program of
+def _gyro_program(
+    n_pred: tuple[int, ...], extra: tuple[int, ...] = (), shifts: bool = False
+) -> tuple[np.ndarray, ...]:
+    """(code, snap, predict positions, gyro update positions) of the program of
     :meth:`Estimator.add_gyro_block`: per sample its predicts (a snapshot after each but the
-    last, which the update's posterior replaces), the gyro update (code 0), a snapshot.
-    ``extra``: the codes of the updates of :meth:`Estimator.feed_block` after the samples
-    (encoder and/or act_pos, act_vel), one snapshot after them."""
-    key = (n_pred, extra)
+    last, which the update's posterior replaces), with ``shifts`` the four yaw-frame shifts,
+    the gyro update (code 0), a snapshot. ``extra``: the codes of the updates of
+    :meth:`Estimator.feed_block` after the samples (encoder and/or act_pos, act_vel), one
+    snapshot after them."""
+    key = (n_pred, extra, shifts)
     prog = _GYRO_PROGRAMS.get(key)
     if prog is None:
         code: list[int] = []
         snap: list[bool] = []
+        sh = list(_SHIFT_CODES) if shifts else []
         for k in n_pred:
-            code += [PREDICT] * k + [0]
-            snap += [q < k - 1 for q in range(k)] + [True]
+            code += [PREDICT] * k + sh + [0]
+            snap += [q < k - 1 for q in range(k)] + [False] * len(sh) + [True]
         if extra:
             code += list(extra)
             snap += [False] * (len(extra) - 1) + [True]
         c = np.array(code, dtype=np.int64)
-        prog = (c, np.array(snap, dtype=np.bool_), np.nonzero(c < 0)[0], np.nonzero(c >= 0)[0])
+        n_g = len(n_pred)
+        prog = (
+            c,
+            np.array(snap, dtype=np.bool_),
+            np.nonzero(c < 0)[0],
+            np.nonzero(c == 0)[0][:n_g],
+        )
         if len(_GYRO_PROGRAMS) < 256:
             _GYRO_PROGRAMS[key] = prog
     return prog
@@ -413,7 +446,7 @@ class Estimator:
         self._pair = (
             tuple(
                 np.ascontiguousarray(np.stack([getattr(fp, k), getattr(fr, k)]))
-                for k in ("F", "g", "Qd", "h_idx", "h_val", "h_cnt", "v_inf", "w_inf")
+                for k in ("F", "g", "Qd", "h_idx", "h_val", "h_cnt", "v_inf", "w_inf", "s_idx")
             )
             if fp.n == fr.n
             else None
@@ -438,6 +471,10 @@ class Estimator:
         # gyro kinematics (_euler_rates): (cos phi, sin phi, tan theta) of the 3-2-1 angles at
         # the last control tick (set_command); identity until then
         self._kin = (1.0, 0.0, 0.0)
+        # yaw-frame rotation (estimator.yaw_frame_rotation): per axis the shift of each SHIFTS
+        # state per radian of payload yaw, from the other axis' states at the last control
+        # tick (set_command); zero until then
+        self._yaw = ((0.0,) * 4, (0.0,) * 4)
         self._limits: dict[str, float] | None = None  # health(): input age limits
 
     # ------------------------------------------------------------------ bookkeeping
@@ -516,7 +553,7 @@ class Estimator:
                 for ev in self._monitor(ax, kind, nis * scale):
                     self.f[ev[0]].update(ev[1], ev[2], ev[3])
                     out.append(ev)
-            if self.record_nis and record and kind != "bias_inflate":
+            if self.record_nis and record and kind not in _NO_NIS:
                 self.nis.append((self.t, ax, kind, nis))
         return out
 
@@ -683,6 +720,15 @@ class Estimator:
         self.u = (float(u[0]), float(u[1]))
         if self.hist and abs(self.hist[-1].t - t) < self.dt / 2:
             self.hist[-1].u = self.u
+        if self.p.yaw_frame_rotation:
+            # a lean fixed in inertial axes, seen from a payload that yaws by d_psi: theta
+            # (about payload y) changes by -d_psi phi, phi by +d_psi theta (small angles);
+            # the same for the rates
+            fp, fr = self.f["pitch"], self.f["roll"]
+            th = [fp.x.item(i) for i in fp.s_idx.tolist()]
+            ph = [fr.x.item(i) for i in fr.s_idx.tolist()]
+            if all(map(math.isfinite, th + ph)):
+                self._yaw = (tuple(-v for v in ph), tuple(th))
         if self.p.gyro_euler_kinematics:
             phi = self.f["roll"].x.item(self.f["roll"].i_pay)
             theta = self.f["pitch"].x.item(self.f["pitch"].i_pay)
@@ -725,9 +771,22 @@ class Estimator:
                 vx = vy = r0
         wx, wy = self._euler_rates(wx, wy, wz)
         meas = [("pitch", "gyro", wy, vy), ("roll", "gyro", wx, vx)]
+        if self.p.yaw_frame_rotation:
+            meas = self._yaw_meas(wz) + meas
         self._fuse(t, meas)
         self.last["imu"] = t
         return True
+
+    def _yaw_meas(self, wz: float) -> list[tuple[str, str, float, float]]:
+        """The yaw-frame shifts of one gyro sample (payload yaw rate ``wz`` over one filter
+        step), pitch then roll, in SHIFTS order: stored in the step like measurements, so
+        that a replay applies them again."""
+        d = wz * self.dt
+        mp, mr = self._yaw
+        sh = AxisFilter.SHIFTS
+        return [("pitch", sh[j], mp[j] * d, 0.0) for j in range(4)] + [
+            ("roll", sh[j], mr[j] * d, 0.0) for j in range(4)
+        ]
 
     def add_gyro_block(
         self, t: np.ndarray, omega_P: np.ndarray, var: np.ndarray | None = None
@@ -832,6 +891,9 @@ class Estimator:
         zr: list[float] = []
         rp: list[float] = []
         rr: list[float] = []
+        yaw = self.p.yaw_frame_rotation
+        mp, mr = self._yaw
+        dt = self.dt
         for i in range(n):
             k = n_pred[i]
             if k:
@@ -839,11 +901,17 @@ class Estimator:
                 zr += [ur] * k
                 rp += [0.0] * k
                 rr += [0.0] * k
+            if yaw:  # the shifts of _yaw_meas, the same floats
+                d = wl[i][2] * dt
+                zp += [mp[j] * d for j in range(4)]
+                zr += [mr[j] * d for j in range(4)]
+                rp += [0.0] * 4
+                rr += [0.0] * 4
             zp.append(wl[i][1])
             zr.append(wl[i][0])
             rp.append(ry[i])
             rr.append(rx[i])
-        code, sn, _, _ = _gyro_program(tuple(n_pred), tuple(extra))
+        code, sn, _, _ = _gyro_program(tuple(n_pred), tuple(extra), yaw)
         for z, r in extra_p:
             zp.append(z)
             rp.append(r)
@@ -860,6 +928,7 @@ class Estimator:
         hist = self.hist
         u = self.u
         dt = self.dt
+        yaw = self.p.yaw_frame_rotation
         js = 0
         i_upd = None
         for i in range(n):
@@ -876,8 +945,10 @@ class Estimator:
                     )
                 )
                 js += 1
-            wx, wy, _ = wl[i]
+            wx, wy, wz = wl[i]
             meas = [("pitch", "gyro", wy, ry[i]), ("roll", "gyro", wx, rx[i])]
+            if yaw:
+                meas = self._yaw_meas(wz) + meas
             xs = {"pitch": Xp[js], "roll": Xr[js]}
             Ps = {"pitch": Pp[js], "roll": Pr[js]}
             js += 1
@@ -890,7 +961,7 @@ class Estimator:
                 st.x, st.P = xs, Ps
             if self.record_nis:
                 if i_upd is None:
-                    i_upd = _gyro_program(tuple(n_pred))[3]
+                    i_upd = _gyro_program(tuple(n_pred), (), yaw)[3]
                 iu = int(i_upd[i])
                 self.nis.append((self.t, "pitch", "gyro", float(nis_p[iu])))
                 self.nis.append((self.t, "roll", "gyro", float(nis_r[iu])))

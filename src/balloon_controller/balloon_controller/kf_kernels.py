@@ -10,8 +10,9 @@ fastmath, no re-association), so a program gives bit-identical floats to the per
 Program encoding (arrays of equal length m): ``code[i]`` is ``PREDICT`` (-1: ``x <- F x + g u``,
 ``P <- F P F' + Qd`` with ``u = z[i]``), ``0 .. K-1`` (scalar update with measurement row
 ``code[i]`` of the tables ``h_idx``/``h_val``/``h_cnt``, value ``z[i]``, variance ``r[i]``) or
-``K`` (the gyro-bias covariance inflation of ``AxisFilter.update("bias_inflate", z, r)``);
-``snap[i]`` true stores (x, P) after operation i.
+``K`` (the gyro-bias covariance inflation of ``AxisFilter.update("bias_inflate", z, r)``) or
+``K + 1 + j`` (a shift of the mean, ``x[s_idx[j]] += z``, P unchanged: the yaw-frame rotation of
+``AxisFilter.update("shift_...", z, r)``); ``snap[i]`` true stores (x, P) after operation i.
 """
 
 from __future__ import annotations
@@ -114,7 +115,7 @@ def _bias_inflate(P, v, w, z, r):  # pragma: no cover - compiled
 
 
 @njit(cache=True)
-def kf_program(x, P, F, g, Qd, h_idx, h_val, h_cnt, v_inf, w_inf, code, z, r, snap):
+def kf_program(x, P, F, g, Qd, h_idx, h_val, h_cnt, v_inf, w_inf, s_idx, code, z, r, snap):
     """Run the program (module doc) from (x, P); returns (x, P, X (s, n), Ps (s, n, n), nis (m,))
     with s the number of snapshots (nis 0 for predicts and inflations)."""
     m = code.shape[0]
@@ -134,6 +135,9 @@ def kf_program(x, P, F, g, Qd, h_idx, h_val, h_cnt, v_inf, w_inf, code, z, r, sn
             x, P = kf_predict(x, P, F, g, Qd, z[i])
         elif c == k_inf:
             P = _bias_inflate(P, v_inf, w_inf, z[i], r[i])
+        elif c > k_inf:
+            x = x.copy()
+            x[s_idx[c - k_inf - 1]] += z[i]
         else:
             cnt = h_cnt[c]
             x, P, nis[i] = kf_update(x, P, h_idx[c, :cnt], h_val[c, :cnt], z[i], r[i])
@@ -146,16 +150,64 @@ def kf_program(x, P, F, g, Qd, h_idx, h_val, h_cnt, v_inf, w_inf, code, z, r, sn
 
 @njit(cache=True)
 def kf_program_pair(
-    xa, Pa, xb, Pb, F, g, Qd, h_idx, h_val, h_cnt, v_inf, w_inf, ca, za, ra, sa, cb, zb, rb, sb
+    xa,
+    Pa,
+    xb,
+    Pb,
+    F,
+    g,
+    Qd,
+    h_idx,
+    h_val,
+    h_cnt,
+    v_inf,
+    w_inf,
+    s_idx,
+    ca,
+    za,
+    ra,
+    sa,
+    cb,
+    zb,
+    rb,
+    sb,
 ):  # pragma: no cover - compiled
     """:func:`kf_program` on the two axes (pitch ``a``, roll ``b``) in one call: the per-axis
     constants stacked on a leading axis of length 2 (F, g, Qd, h_idx, h_val, h_cnt, v_inf,
-    w_inf), one program (code, z, r, snap) per axis; returns
+    w_inf, s_idx), one program (code, z, r, snap) per axis; returns
     ``(xa, Pa, Xa, Psa, nisa, xb, Pb, Xb, Psb, nisb)``."""
     xa, Pa, Xa, Psa, na = kf_program(
-        xa, Pa, F[0], g[0], Qd[0], h_idx[0], h_val[0], h_cnt[0], v_inf[0], w_inf[0], ca, za, ra, sa
+        xa,
+        Pa,
+        F[0],
+        g[0],
+        Qd[0],
+        h_idx[0],
+        h_val[0],
+        h_cnt[0],
+        v_inf[0],
+        w_inf[0],
+        s_idx[0],
+        ca,
+        za,
+        ra,
+        sa,
     )
     xb, Pb, Xb, Psb, nb = kf_program(
-        xb, Pb, F[1], g[1], Qd[1], h_idx[1], h_val[1], h_cnt[1], v_inf[1], w_inf[1], cb, zb, rb, sb
+        xb,
+        Pb,
+        F[1],
+        g[1],
+        Qd[1],
+        h_idx[1],
+        h_val[1],
+        h_cnt[1],
+        v_inf[1],
+        w_inf[1],
+        s_idx[1],
+        cb,
+        zb,
+        rb,
+        sb,
     )
     return xa, Pa, Xa, Psa, na, xb, Pb, Xb, Psb, nb

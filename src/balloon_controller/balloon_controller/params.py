@@ -130,6 +130,14 @@ SPEC: dict[str, tuple[Any, type, tuple[float, float] | None, str]] = {
         "convert the body rates to the rates of the 3-2-1 angles the filters estimate, at the "
         "angles of the last control tick (false: gyro x/y taken as phi_dot/theta_dot) [-]",
     ),
+    "estimator.yaw_frame_rotation": (
+        False,
+        bool,
+        None,
+        "turn the tether and balloon angle and rate states with the payload's yaw (gyro z) at "
+        "every gyro sample: the filters' frame yaws with the payload (docs/control.md, "
+        "'Yaw-frame rotation')",
+    ),
     # fault detection (docs/control.md, "Fault detection")
     "estimator.nis_window": (
         4,
@@ -334,6 +342,7 @@ class EstimatorParams:
     sigma0_xi: float
     sigma0_xi_rate: float
     gyro_euler_kinematics: bool
+    yaw_frame_rotation: bool
     nis_window: int
     nis_star_threshold: float
     nis_encoder_threshold: float

@@ -9,6 +9,8 @@ the compiled program applies like ``update("bias_inflate", ...)``).
 """
 
 import copy
+import dataclasses
+import math
 
 import numpy as np
 import pytest
@@ -20,7 +22,18 @@ from balloon_controller.kf_kernels import PREDICT
 from balloon_controller.params import load_config
 
 P = load_config().estimator
+#: the yaw-frame rotation on (estimator.yaw_frame_rotation): the equivalence tests run with it
+#: too, on gyro samples with a yaw rate (YAW_RATE, rad/s)
+PY = dataclasses.replace(P, yaw_frame_rotation=True)
+YAW_RATE = 6e-3
 AXES = ("pitch", "roll")
+
+
+def _with_yaw(z, t):
+    """A gyro row with a payload yaw rate of a few mrad/s (a windy flight: 3.5-8e-3 rad/s)."""
+    z = np.array(z, float)
+    z[2] = YAW_RATE * math.cos(0.3 * t)
+    return z
 
 
 def _state(est):
@@ -54,14 +67,14 @@ def _assert_same(a, b):
         assert a[key] == b[key], key
 
 
-def _events(damper, bias_jump):
+def _events(damper, bias_jump, yaw=False):
     est = Estimator(reduced_models(damper), P)
     events, _ = _simulate(est, 30.0, np.random.default_rng(11))
     out = []
     for ev in events:
         t_av, kind, t_st, z = ev
         if kind == "gyro":
-            z = np.array(z, float)
+            z = _with_yaw(z, t_st) if yaw else np.array(z, float)
             if bias_jump and t_st >= 12.0:
                 z[1] += 2e-3  # pitch gyro bias jump: star NIS alarm, bias covariance reset
             k = round(t_st / est.dt)
@@ -113,11 +126,12 @@ def _feed(est, events, block):
 
 @pytest.mark.parametrize("damper", [False, True], ids=["no_damper", "damper"])
 @pytest.mark.parametrize("bias_jump", [False, True], ids=["clean", "bias_jump"])
-def test_gyro_block_equals_per_sample(damper, bias_jump):
-    events = _events(damper, bias_jump)
+@pytest.mark.parametrize("yaw", [False, True], ids=["", "yaw_rotation"])
+def test_gyro_block_equals_per_sample(damper, bias_jump, yaw):
+    events = _events(damper, bias_jump, yaw)
     res = []
     for block in (False, True):
-        est = Estimator(reduced_models(damper), P)
+        est = Estimator(reduced_models(damper), PY if yaw else P)
         est.record_nis = True
         _feed(est, events, block)
         res.append(_state(est))
@@ -226,7 +240,7 @@ def _star_tuple(t_st, t_av, seq, ang):
     return (t_st, t_av, seq, q, np.diag([P.star_sigma**2] * 3).ravel(), True)
 
 
-def _tick_inputs(damper, gyro_var):
+def _tick_inputs(damper, gyro_var, yaw=False):
     """The simulated events of test_estimator._simulate grouped into control ticks (what the
     runner delivers at each tick) with anomalies on the encoder, actuator and gyro inputs."""
     est = Estimator(reduced_models(damper), P)
@@ -234,7 +248,7 @@ def _tick_inputs(damper, gyro_var):
     ticks, cur = [], {"gyro": [], "enc": [], "star": [], "act": None}
     for t_av, kind, t_st, z in events:
         if kind == "gyro":
-            cur["gyro"].append((t_st, np.array(z, float)))
+            cur["gyro"].append((t_st, _with_yaw(z, t_st) if yaw else np.array(z, float)))
         elif kind == "encoder":
             cur["enc"].append((t_st, np.array(z, float), True, P.encoder_sigma**2))
         elif kind == "star":
@@ -283,17 +297,19 @@ def _tick_inputs(damper, gyro_var):
 
 @pytest.mark.parametrize("damper", [False, True], ids=["no_damper", "damper"])
 @pytest.mark.parametrize("gyro_var", ["row", None, "rows"], ids=["var_row", "var_none", "rows"])
-def test_feed_block_equals_feed_canonical(damper, gyro_var):
+@pytest.mark.parametrize("yaw", [False, True], ids=["", "yaw_rotation"])
+def test_feed_block_equals_feed_canonical(damper, gyro_var, yaw):
     """Estimator.feed_block (the runner: one compiled program per tick; with star frames the
     gyro samples and the encoder, then the frames and the actuator the separate ways)
     = feed_canonical with one add_gyro per sample (the controller node), bit for bit: state,
     history, NIS, faults, rejects, with rejected, missing, repeated, late and future encoder
     readings, bad actuator states, a NaN gyro sample, a gyro gap, a stuck encoder and an
     encoder innovation alarm."""
-    ticks, _ = _tick_inputs(damper, gyro_var)
+    ticks, _ = _tick_inputs(damper, gyro_var, yaw)
     var = np.full(3, P.gyro_noise**2) if gyro_var == "row" else None
     models = reduced_models(damper)
-    node, block = Estimator(models, P), Estimator(models, P)
+    ep = PY if yaw else P
+    node, block = Estimator(models, ep), Estimator(models, ep)
     node.record_nis = block.record_nis = True
     used = []
     fused = block._feed_fused
@@ -336,6 +352,9 @@ def test_feed_block_equals_feed_canonical(damper, gyro_var):
     assert any("encoder innovation" in r for r in reasons)
     assert block.n_rejected["encoder"] >= 4 and block.n_rejected["actuator"] >= 2
     assert block.n_rejected["imu"] == 1 and block.n_replays > 50
+    if yaw:  # the rotation acted (non-zero shifts stored in the steps, replayed with them)
+        shifts = [z for st in block.hist for (_, k, z, _) in st.meas if k.startswith("shift_")]
+        assert len(shifts) > 100 and max(map(abs, shifts)) > 1e-9  # (hist: the last steps)
 
 
 def test_replay_programs_equal_the_per_axis_programs():

@@ -42,6 +42,7 @@
       sigma0_xi:              0.05       # initial damper ball position 1-sigma [m]
       sigma0_xi_rate:         0.05       # initial damper rate 1-sigma [m/s]
       gyro_euler_kinematics:  true       # gyro body rates -> rates of the 3-2-1 angles the filters estimate, at the last tick's angles (false: gyro x/y taken as phi_dot/theta_dot; docs/control.md, "Gyro kinematics") [-]
+      yaw_frame_rotation:     false      # turn the tether and balloon angle and rate states with the payload's yaw (gyro z) at every gyro sample: the filters' frame yaws with the payload (docs/control.md, "Yaw-frame rotation") [-]
       # fault detection (docs/control.md, "Fault detection")
       nis_window:             4          # innovation monitor: NIS summed over this many star frames / encoder readings per axis [-]
       nis_star_threshold:     60.0       # star tracker innovation alarm: windowed NIS sum above (chi-square, nis_window dof) [-]
