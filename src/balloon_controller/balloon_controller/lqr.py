@@ -110,8 +110,14 @@ class LqrWeights:
         return self.q_scale * np.diag(d)
 
 
+#: the packaged default weights (docs/control.md §2, "Weights in accelerating air"): the paper's
+#: weights without the tether weight, Q x10; the paper's literal weights are lqr_weights.yaml
+#: (the default until 2026-12-13)
+DEFAULT_WEIGHTS = "lqr_weights_lean_fast.yaml"
+
+
 def default_weights_path() -> Path:
-    return Path(str(resources.files("balloon_controller") / "config" / "lqr_weights.yaml"))
+    return Path(str(resources.files("balloon_controller") / "config" / DEFAULT_WEIGHTS))
 
 
 def weights_path(path: str | Path | None = None) -> Path:

@@ -43,7 +43,13 @@ SPEC: dict[str, tuple[Any, type, tuple[float, float] | None, str]] = {
     # ---------------------------------------------------------------- controller
     "controller.rate_hz": (20.0, float, (1.0, 200.0), "control tick rate [Hz]"),
     "controller.gains_file": ("", str, None, "LQR gains YAML; empty = design at start-up"),
-    "controller.weights_file": ("", str, None, "LQR weights YAML; empty = packaged default"),
+    "controller.weights_file": (
+        "",
+        str,
+        None,
+        "LQR weights YAML (a packaged one by bare name); empty = the packaged default, "
+        "lqr_weights_lean_fast.yaml (the paper's literal weights: lqr_weights.yaml)",
+    ),
     "controller.delta_max": (0.2, float, (0.01, 1.0), "hard stop of the stroke [m]"),
     "controller.delta_dot_max": (0.1, float, (0.001, 1.0), "actuator rate limit [m/s]"),
     "controller.delta_margin": (0.01, float, (0.0, 0.1), "stroke kept free before the stop [m]"),
@@ -185,11 +191,12 @@ SPEC: dict[str, tuple[Any, type, tuple[float, float] | None, str]] = {
         "than this many encoder quantization steps [-]",
     ),
     "estimator.nis_encoder_model_rel": (
-        0.2,
+        0.4,
         float,
         (0.0, 10.0),
         "encoder innovation test: relative uncertainty of the model's predicted relative "
-        "acceleration covered by the test (stated plant tolerances; 0 = plain NIS) [-]",
+        "acceleration covered by the test (0.2: the stated plant tolerances, the value until "
+        "2026-12-13; 0.4 removes the false alarms of strong weather; 0 = plain NIS) [-]",
     ),
     "estimator.nis_model_hold_s": (
         1.0,
@@ -217,7 +224,7 @@ SPEC: dict[str, tuple[Any, type, tuple[float, float] | None, str]] = {
     "arbiter.tilt_rate_max_deg_s": (0.1, float, (0.0, 10.0), "drop condition: rate below [deg/s]"),
     "arbiter.k_sigma": (3.0, float, (0.0, 10.0), "uncertainty multiple for the margins [-]"),
     "arbiter.tilt_rate_allowance_deg_s": (
-        0.0,
+        0.02,
         float,
         (0.0, 1.0),
         "model-error allowance: the rate must stay this far below tilt_rate_max_deg_s on top of "

@@ -176,7 +176,8 @@ def test_lean_response_proportional_lqr_keeps_part_of_the_lean(damper):
 
     p, lm = _model(damper)
     rm = reduced_models(damper)
-    paper = {ax: lean_response(rm[ax], g.G) for ax, g in gains(damper).axes.items()}
+    paper_g = design_lqr(p, load_weights("lqr_weights.yaml"), damper=damper, model=lm)
+    paper = {ax: lean_response(rm[ax], g.G) for ax, g in paper_g.axes.items()}
     lean_g = design_lqr(p, load_weights("lqr_weights_lean.yaml"), damper=damper, model=lm)
     lean = {ax: lean_response(rm[ax], g.G) for ax, g in lean_g.axes.items()}
     for ax in ("pitch", "roll"):

@@ -16,14 +16,14 @@ from balloon_controller.margins import (
 )
 
 
-def _axis(damper: bool, axis: str = "pitch"):
+def _axis(damper: bool, axis: str = "pitch", weights: str | None = None):
     from balloon_plant.model import linear_model
     from balloon_plant.params import load_plant_params
 
     p = load_plant_params()
     lm = linear_model(p, damper)
     A, B, E = lm.state_space(p.K_delta)
-    g = design_lqr(p, load_weights(), damper=damper, model=lm, verbose_report=False)
+    g = design_lqr(p, load_weights(weights), damper=damper, model=lm, verbose_report=False)
     rm = reduce_model(A, B, E, lm.coords, axis)
     return rm.A, rm.B, g.axes[axis].G
 
@@ -83,16 +83,25 @@ def test_frequency_response_matches_the_transfer_function_directly():
 
 
 @pytest.mark.parametrize("damper", [False, True])
-def test_flight_loop_margins(damper):
-    A, B, G = _axis(damper)
+@pytest.mark.parametrize(
+    "weights,k_low,k_high,pm,dm",
+    [
+        (None, (0.45, 0.48), (10.0, 11.0), (60.0, 62.0), (0.25, 0.27)),  # the default law
+        ("lqr_weights.yaml", (0.44, 0.46), (20.0, 22.5), (57.0, 59.0), (0.27, 0.29)),  # paper's
+    ],
+    ids=["default", "paper"],
+)
+def test_flight_loop_margins(damper, weights, k_low, k_high, pm, dm):
+    A, B, G = _axis(damper, weights=weights)
     m = axis_margins(A, B, G, 0.05, "pitch")
     # the two independent delay-margin methods agree
     assert m.delay_margin_from_pm_s == pytest.approx(m.delay_margin_s, rel=5e-3)
-    # the values docs/control.md reports (section "Stability margins")
-    assert 0.44 < m.k_low < 0.46
-    assert 20.0 < m.k_high < 22.5
-    assert 57.0 < m.phase_margin_deg < 59.0
-    assert 0.27 < m.delay_margin_s < 0.29
+    # the values docs/control.md reports (sections "Stability margins" and "Weights in
+    # accelerating air")
+    assert k_low[0] < m.k_low < k_low[1]
+    assert k_high[0] < m.k_high < k_high[1]
+    assert pm[0] < m.phase_margin_deg < pm[1]
+    assert dm[0] < m.delay_margin_s < dm[1]
     # 16 ms of IMU output filter (docs/sensors.md) is far inside the delay margin
     assert m.delay_margin_s > 10 * 0.0163
     # the loop is stable just inside each margin and unstable just outside

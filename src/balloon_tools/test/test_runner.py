@@ -246,9 +246,9 @@ def test_sil_config_writes_truth_to_the_plant_only(tmp_path):
 def test_stop_on_release_is_the_full_run_cut_at_the_release(tmp_path):
     """A run stopped at the release equals the full run up to it (every series, bit for bit),
     with the same release verdict; it reports sim_end_s = the release stamp."""
-    full = run("nominal", duration=195.0, seed=1, out=tmp_path / "f")
-    cut = run("nominal", duration=195.0, seed=1, out=tmp_path / "c", stop_on_release=True)
-    assert full["release_time_s"] == 187.75  # the documented nominal release
+    full = run("nominal-paper-law", duration=195.0, seed=1, out=tmp_path / "f")
+    cut = run("nominal-paper-law", duration=195.0, seed=1, out=tmp_path / "c", stop_on_release=True)
+    assert full["release_time_s"] == 187.75  # the documented nominal release (paper's law)
     assert full["stop_on_release"] is False and full["sim_end_s"] == pytest.approx(195.0)
     assert cut["stop_on_release"] is True and cut["sim_end_s"] == full["release_time_s"]
     for key in (
@@ -290,15 +290,21 @@ def test_safe_mode_entries_are_counted_in_the_metrics(tmp_path):
     assert calm["safe_entries"] == 0 and calm["first_safe_s"] is None
 
 
-def test_flight_law_scenario_flies_the_lean_fast_weights_with_the_allowance():
-    """``nominal-lean-fast``: the packaged weights named bare in the scenario are the ones
-    designed with (no tether weight, Q x10), the arbiter holds the rate 0.02 deg/s further below
-    the limit, and the release comes about twice as early as with the paper's law (91.7 s
-    against 187.75 s, docs/control.md §2) with the true state inside the requirement."""
-    m = run("nominal-lean-fast", duration=120.0, seed=1, stop_on_release=True)
+def test_default_law_and_the_paper_law_scenario():
+    """The packaged default law (since 2026-12-13, docs/control.md §2): the lean fast weights
+    (no tether weight, Q x10), a 0.02 deg/s rate allowance; nominal releases at 91.7 s with the
+    true state inside the requirement and the rate held by the allowance. ``nominal-paper-law``
+    flies the paper's literal law, named bare in the scenario: its documented release at
+    187.75 s."""
+    m = run("nominal", duration=120.0, seed=1, stop_on_release=True)
     w = m["weights"]
     assert w["q_angle"]["tether"] == 0.0 and w["q_rate"]["tether"] == 0.0 and w["q_scale"] == 10.0
     assert "0.02 deg/s rate allowance" in m["release_reason"]
-    assert 85.0 < m["release_time_s"] < 100.0
+    assert m["release_time_s"] == pytest.approx(91.7, abs=1e-9)
     assert m["release_true_meets_requirement"]
     assert m["release_true_tilt_rate_deg_s"] < 0.1 - 0.02  # the allowance, seen in the truth
+    p = run("nominal-paper-law", duration=195.0, seed=1, stop_on_release=True)
+    w = p["weights"]
+    assert w["q_angle"]["tether"] == 1.0 and w["q_scale"] == 1.0
+    assert "allowance" not in p["release_reason"]
+    assert p["release_time_s"] == 187.75  # the paper's law's documented nominal release

@@ -6,7 +6,7 @@
     controller:
       rate_hz:                20.0       # control tick rate [Hz]
       gains_file:             ""         # LQR gains YAML; empty = design at start-up
-      weights_file:           ""         # LQR weights YAML; empty = packaged default
+      weights_file:           ""         # LQR weights YAML (a packaged one by bare name); empty = the packaged default, lqr_weights_lean_fast.yaml (the paper's literal weights: lqr_weights.yaml)
       delta_max:              0.2        # hard stop of the stroke [m]
       delta_dot_max:          0.1        # actuator rate limit [m/s]
       delta_margin:           0.01       # stroke kept free before the stop [m]
@@ -51,7 +51,7 @@
       gyro_bias_max:          5.0e-04    # gyro bias estimate beyond this = gyro out of family, estimate invalid [rad/s]
       encoder_stuck_samples:  16         # encoder stuck: identical reading on both axes for this many samples ...
       encoder_stuck_motion_lsb: 3.0      # ... while the payload angle (gyro + star) moved more than this many encoder quantization steps [-]
-      nis_encoder_model_rel:  0.2        # encoder innovation test: relative uncertainty of the model's predicted relative acceleration covered by the test (stated plant tolerances; 0 = plain NIS) [-]
+      nis_encoder_model_rel:  0.4        # encoder innovation test: relative uncertainty of the model's predicted relative acceleration covered by the test (0.2: the stated plant tolerances, the value until 2026-12-13; 0.4 removes the false alarms of strong weather; 0 = plain NIS) [-]
       nis_model_hold_s:       1.0        # peak-hold time of the predicted acceleration in that term (>= half the slowest libration period) [s]
       encoder_period_s:       0.05       # nominal encoder sample interval (largest interval used in that term) [s]
       max_future_stamp_s:     0.05       # measurements stamped later than the tick that delivers them by more than this are refused (one control period: real-time delivery jitter) [s]
@@ -59,7 +59,7 @@
       tilt_max_deg:           0.5        # drop condition: tilt below [deg]
       tilt_rate_max_deg_s:    0.1        # drop condition: rate below [deg/s]
       k_sigma:                3.0        # uncertainty multiple for the margins [-]
-      tilt_rate_allowance_deg_s: 0.0     # model-error allowance: the rate must stay this far below tilt_rate_max_deg_s on top of k_sigma sigma (the filter's sigma does not cover model error in strong weather) [deg/s]
+      tilt_rate_allowance_deg_s: 0.02    # model-error allowance: the rate must stay this far below tilt_rate_max_deg_s on top of k_sigma sigma (the filter's sigma does not cover model error in strong weather) [deg/s]
       dwell_s:                2.0        # conditions must hold this long [s]
       status_rate_hz:         20.0       # drop status rate [Hz]
       armed:                  true       # release permitted by the operator
