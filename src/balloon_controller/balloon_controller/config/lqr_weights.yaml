@@ -1,4 +1,5 @@
-# LQR weights (docs/control.md, "Weights"). ROS 2 parameter-file layout.
+# LQR weights as the paper states them (docs/control.md, "Weights"): the packaged default until 2026-12-13, now the
+# scenario nominal-paper-law (controller.weights_file: lqr_weights.yaml). ROS 2 parameter-file layout.
 # The paper's garbled "1:10:0:1:1:4:0:1 for theta_T:theta_P:delta_1:I_delta1:theta_T_dot:
 # theta_P_dot:delta_1_dot:I_delta1" is read as two groups of four (angles, then rates), each closed
 # by the control weight:  theta_T 1, theta_P 10, delta 0, [I_delta 1] | theta_T_dot 1,

@@ -1,4 +1,4 @@
-# LEAN FAST alternative to lqr_weights.yaml (docs/control.md, "Weights in accelerating air"):
+# LQR weights, the PACKAGED DEFAULT since 2026-12-13 (lqr.DEFAULT_WEIGHTS; docs/control.md, "Weights in accelerating air"):
 # lqr_weights_lean.yaml (no weight on the tether angle and rate) with Q scaled x10, as
 # lqr_weights_fast.yaml scales the paper's. Steady state under a uniform lean lambda of the
 # apparent gravity (balloon_controller.lqr.lean_response, damper on): the payload keeps
