@@ -227,8 +227,7 @@ class AxisFilter:
         # len(KINDS) = the bias inflation of update("bias_inflate", ...))
         self.code = {k: i for i, k in enumerate(self.KINDS)}
         self.code["bias_inflate"] = len(self.KINDS)
-        for j, k in enumerate(self.SHIFTS):
-            self.code[k] = len(self.KINDS) + 1 + j
+        self.code.update(zip(self.SHIFTS, _SHIFT_CODES, strict=True))
         self.h_cnt = np.array([self.hs[k][0].shape[0] for k in self.KINDS], dtype=np.int64)
         w = int(self.h_cnt.max())
         self.h_idx = np.zeros((len(self.KINDS), w), dtype=np.int64)
@@ -777,15 +776,20 @@ class Estimator:
         self.last["imu"] = t
         return True
 
-    def _yaw_meas(self, wz: float) -> list[tuple[str, str, float, float]]:
-        """The yaw-frame shifts of one gyro sample (payload yaw rate ``wz`` over one filter
-        step), pitch then roll, in SHIFTS order: stored in the step like measurements, so
-        that a replay applies them again."""
+    def _yaw_shifts(self, wz: float) -> tuple[list[float], list[float]]:
+        """The yaw-frame shifts (pitch, roll; SHIFTS order) of one gyro sample: the payload's
+        yaw rate ``wz`` over one filter step times the other axis' states of the last tick."""
         d = wz * self.dt
         mp, mr = self._yaw
+        return [m * d for m in mp], [m * d for m in mr]
+
+    def _yaw_meas(self, wz: float) -> list[tuple[str, str, float, float]]:
+        """:meth:`_yaw_shifts` as step measurements, pitch then roll: stored in the step like
+        measurements, so that a replay applies them again."""
+        zp, zr = self._yaw_shifts(wz)
         sh = AxisFilter.SHIFTS
-        return [("pitch", sh[j], mp[j] * d, 0.0) for j in range(4)] + [
-            ("roll", sh[j], mr[j] * d, 0.0) for j in range(4)
+        return [("pitch", k, z, 0.0) for k, z in zip(sh, zp, strict=True)] + [
+            ("roll", k, z, 0.0) for k, z in zip(sh, zr, strict=True)
         ]
 
     def add_gyro_block(
@@ -892,8 +896,6 @@ class Estimator:
         rp: list[float] = []
         rr: list[float] = []
         yaw = self.p.yaw_frame_rotation
-        mp, mr = self._yaw
-        dt = self.dt
         for i in range(n):
             k = n_pred[i]
             if k:
@@ -901,12 +903,12 @@ class Estimator:
                 zr += [ur] * k
                 rp += [0.0] * k
                 rr += [0.0] * k
-            if yaw:  # the shifts of _yaw_meas, the same floats
-                d = wl[i][2] * dt
-                zp += [mp[j] * d for j in range(4)]
-                zr += [mr[j] * d for j in range(4)]
-                rp += [0.0] * 4
-                rr += [0.0] * 4
+            if yaw:  # the shifts of _yaw_meas (the same floats)
+                sp, sr = self._yaw_shifts(wl[i][2])
+                zp += sp
+                zr += sr
+                rp += [0.0] * len(sp)
+                rr += [0.0] * len(sr)
             zp.append(wl[i][1])
             zr.append(wl[i][0])
             rp.append(ry[i])

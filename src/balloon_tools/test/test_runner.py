@@ -249,6 +249,10 @@ def test_stop_on_release_is_the_full_run_cut_at_the_release(tmp_path):
     full = run("nominal-paper-law", duration=195.0, seed=1, out=tmp_path / "f")
     cut = run("nominal-paper-law", duration=195.0, seed=1, out=tmp_path / "c", stop_on_release=True)
     assert full["release_time_s"] == 187.75  # the documented nominal release (paper's law)
+    # nominal-paper-law flies the paper's literal law, named bare in the scenario
+    w = cut["weights"]
+    assert w["q_angle"]["tether"] == 1.0 and w["q_scale"] == 1.0
+    assert "allowance" not in cut["release_reason"]
     assert full["stop_on_release"] is False and full["sim_end_s"] == pytest.approx(195.0)
     assert cut["stop_on_release"] is True and cut["sim_end_s"] == full["release_time_s"]
     for key in (
@@ -290,12 +294,12 @@ def test_safe_mode_entries_are_counted_in_the_metrics(tmp_path):
     assert calm["safe_entries"] == 0 and calm["first_safe_s"] is None
 
 
-def test_default_law_and_the_paper_law_scenario():
+def test_default_law_is_lean_fast_with_the_rate_allowance():
     """The packaged default law (since 2026-12-13, docs/control.md §2): the lean fast weights
     (no tether weight, Q x10), a 0.02 deg/s rate allowance; nominal releases at 91.7 s with the
-    true state inside the requirement and the rate held by the allowance. ``nominal-paper-law``
-    flies the paper's literal law, named bare in the scenario: its documented release at
-    187.75 s."""
+    true state inside the requirement and the rate held by the allowance. (``nominal-paper-law``,
+    the paper's literal law and its 187.75 s release:
+    test_stop_on_release_is_the_full_run_cut_at_the_release.)"""
     m = run("nominal", duration=120.0, seed=1, stop_on_release=True)
     w = m["weights"]
     assert w["q_angle"]["tether"] == 0.0 and w["q_rate"]["tether"] == 0.0 and w["q_scale"] == 10.0
@@ -303,8 +307,3 @@ def test_default_law_and_the_paper_law_scenario():
     assert m["release_time_s"] == pytest.approx(91.7, abs=1e-9)
     assert m["release_true_meets_requirement"]
     assert m["release_true_tilt_rate_deg_s"] < 0.1 - 0.02  # the allowance, seen in the truth
-    p = run("nominal-paper-law", duration=195.0, seed=1, stop_on_release=True)
-    w = p["weights"]
-    assert w["q_angle"]["tether"] == 1.0 and w["q_scale"] == 1.0
-    assert "allowance" not in p["release_reason"]
-    assert p["release_time_s"] == 187.75  # the paper's law's documented nominal release
