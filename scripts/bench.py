@@ -9,6 +9,7 @@ Runs, one after the other (never in parallel: they would measure each other):
 | in-process closed loop (runner) | balloon simulate --scenario nominal --duration 300 |
 | SIL lock-step real-time factor, CPU s / sim s | scripts/bench_sil.py [-- --composed] |
 | control tick p50 / p99 | scripts/bench_controller.py |
+| machine's floor: thread stalls, 100 Hz loop wake-up lateness | scripts/bench_platform.py |
 | latency p50 / p99, real time | scripts/bench_latency.py [--rt-priority 20] [--composed] |
 | recorder throughput without loss | scripts/bench_recorder.py |
 | analysis time of a 300 s bag | scripts/bench_analysis.py |
@@ -180,6 +181,34 @@ def main() -> int:
         " ".join(cmd[1:]),
         "< 1 ms",
     )
+
+    # 5a. what the machine allows any real-time loop (no ROS): the floor under the latency rows
+    js = tmp / "platform.json"
+    secs = "10" if a.quick else "20"
+    cmd = [py, "scripts/bench_platform.py", "--duration", secs, "--json", str(js)]
+    _run(cmd)
+    res = json.loads(js.read_text())
+    row(
+        "machine: share of time a busy thread is stalled (no ROS)",
+        100.0 * res["stalls"]["stalled_share"],
+        "%",
+        " ".join(cmd[1:]),
+    )
+    row(
+        "machine: stalls > 2 ms of a busy thread",
+        res["stalls"]["gaps_over_2ms"] / res["stalls"]["duration_s"],
+        "per s",
+        " ".join(cmd[1:]),
+    )
+    for key, label in (("lateness", ""), ("lateness_fifo", ", SCHED_FIFO")):
+        if key in res:
+            row(
+                f"machine: wake-up lateness p99 of a bare 100 Hz loop{label}",
+                res[key]["p99_ms"],
+                "ms",
+                " ".join(cmd[1:]),
+                "< 2 ms, or the latency aim is out of reach here",
+            )
 
     # 5. end-to-end latency, real time
     js = tmp / "latency.json"
