@@ -3,9 +3,10 @@
 Conditions (with margin for the estimate's uncertainty, k_sigma, default 3)::
 
     tilt + k * sigma_tilt  < tilt_max                                   (0.5 deg)
-    rate + k * sigma_rate  < tilt_rate_max - tilt_rate_allowance        (0.1 deg/s - 0)
+    rate + k * sigma_rate  < tilt_rate_max - tilt_rate_allowance        (0.1 deg/s - 0.02)
 
-(the allowance, default 0, covers model error the filter's sigma does not: docs/control.md §5)
+(the allowance, packaged default 0.02 deg/s since 2026-12-13, 0 in the paper's literal law,
+covers the estimator's rate error that its sigma does not: docs/control.md §2 and §5)
 
 held continuously for ``dwell_s`` on inputs that are OK: estimate valid, finite, not older than
 ``max_estimate_age_s``, backed by a VALID star-tracker frame exposed at most ``max_star_age_s``

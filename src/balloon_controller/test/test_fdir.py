@@ -355,7 +355,7 @@ def test_encoder_bias_step_is_detected():
     strict=True,
     reason="D8 (docs/faults.md): a persistent encoder step is absorbed by the filter in 0.25 s "
     "(the tether angle estimate takes it), the alarm clears, CONTROL resumes at 6.25 s and the "
-    "arbiter releases at 8.25 s inside the fault (true state within spec)",
+    "arbiter releases at 9.60 s inside the fault (true state within spec; the paper's law: 8.25 s)",
 )
 def test_encoder_bias_step_no_release_inside_fault():
     r = _run("encoder_bias_step")

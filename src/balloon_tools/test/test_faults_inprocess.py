@@ -257,7 +257,8 @@ def test_star_outage_30s_numbers():
     tr = m["controller_transitions"]
     assert [(round(tt, 2), mm) for tt, mm, _ in tr] == [(0.1, 1), (4.3, 2), (34.6, 1)]
     assert "star stale" in tr[1][2] and "flagged invalid" in tr[1][2]
-    # measured 36.60 s = CONTROL 34.60 s + dwell 2 s (the first instant allowed)
+    # measured 37.25 s with the default law (the paper's law: 36.60 s = CONTROL 34.60 s + dwell
+    # 2 s, the first instant allowed; docs/faults.md)
     assert 36.6 - 1e-9 <= m["release_time_s"] < 40.0
 
 
