@@ -34,7 +34,6 @@ from balloon_common.cdr import WriterCache, checked_writer
 from balloon_common.node_util import (
     IdleGc,
     LeanExecutor,
-    intra_process_enabled,
     refuse_unknown_parameters,
     run_node,
     sec_nsec,
@@ -621,21 +620,13 @@ def _run(node: PlantNode, executor) -> int:
     wall = time.monotonic() - wall0
     sim = node.step * node.params.dt_plant
     log.info(f"DONE: {sim:.2f} s of sim time in {wall:.2f} s wall ({sim / max(wall, 1e-9):.1f}x)")
-    if executor.intra_process:
-        served = sorted({topic for _, topic, _ in executor._served} - executor._to_dds)
-        log.info(
-            f"intra-process: {executor.local_deliveries} messages delivered in the process on "
-            f"{', '.join(served) or 'no topic'}"
-            + (f"; back to DDS: {', '.join(sorted(executor._to_dds))}" if executor._to_dds else "")
-        )
     return 0
 
 
 def run_with(plant: PlantNode, *others: Node) -> int:
     """The plant's run loop, in one LeanExecutor with ``others`` (the nodes composed with it
-    in one process, ``chain_node``: intra-process delivery between them, see LeanExecutor);
-    its exit code."""
-    executor = LeanExecutor(intra_process=bool(others) and intra_process_enabled())
+    in one process: ``chain_node``); its exit code."""
+    executor = LeanExecutor()
     for node in (plant, *others):
         executor.add_node(node)
     return _run(plant, executor)
