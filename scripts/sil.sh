@@ -13,8 +13,9 @@
 #   --separate-sensors     star tracker, encoder and IMU as three processes (default: one
 #                          sensors node hosting the three models; the same measurements)
 #   --composed             plant, sensors and controller nodes composed in ONE process
-#                          (`chain_node`, one executor; intra-process DDS delivery): the same
-#                          topics, messages and results, faster; recorder and arbiter stay
+#                          (`chain_node`, one executor, intra-process delivery; in lock-step
+#                          a tick's publications leave in one burst): the same topics,
+#                          messages and results, faster; recorder and arbiter stay
 #                          separate. logs/plant.log, sensors.log, controller.log -> chain.log
 #   --stop-on-release      end the flight at the arbiter's release (the plant stops within a
 #                          few ticks of it: the arbiter is outside the lock-step loop)

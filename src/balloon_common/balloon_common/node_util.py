@@ -3,7 +3,10 @@ conversions."""
 
 from __future__ import annotations
 
+import collections
 import gc
+import math
+import os
 import sys
 import time
 from collections.abc import Callable
@@ -16,12 +19,14 @@ from rclpy.executors import Executor, ExternalShutdownException
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.subscription import Subscription
+from rclpy.type_support import check_for_type_support
 from rclpy.utilities import timeout_sec_to_nsec
 
 __all__ = [
     "IdleGc",
     "LeanExecutor",
     "drop_sim_clock",
+    "intra_process_enabled",
     "refuse_unknown_parameters",
     "run_node",
     "sec_nsec",
@@ -65,12 +70,70 @@ class LeanExecutor(Executor):
     at them, and a service request is answered within ``event_period``.
     Limits: synchronous callbacks only (no coroutines), callback groups are not consulted (one
     thread: nothing runs concurrently), tasks from ``create_task`` are not run.
+
+    ``intra_process=True`` (nodes composed in one process, ``chain_node``): what rclcpp's
+    ``use_intra_process_comms`` does for C++ components. A subscription of one of this
+    executor's nodes whose topic is published only by this executor's nodes (same type) gets
+    each message from the publisher's ``publish`` call directly, as CDR bytes (deserialised by
+    rclpy for a subscription that is not ``raw``), in publication order, in the same or the next
+    ``spin_once``; it leaves the DDS wait set, so no ``rmw_wait`` wake-up, no take and no
+    deserialisation of a DDS sample happen for it. Everything still goes out over DDS to readers
+    in other processes (the recorder, the arbiter, ``ros2 topic echo``), and the subscription
+    stays matched (graph queries and start-up barriers see it); what reached its DDS reader
+    before the publishers were hooked (the routing is done at the first spin after the entities
+    changed) is delivered first. If a publisher outside the process appears on such a topic
+    (checked when the route is made and with the QoS events, every ``event_period``), the topic
+    goes back to DDS delivery for good; what its reader holds at that moment is dropped (the
+    local samples in it were delivered already; an outside sample that arrived before the check
+    is lost, as for any late-matched reader). Fast DDS delivers to a reader of the same
+    participant inside ``publish``, so the reader never receives a local sample after the drain.
+    The message info given to a callback that takes one has ``source_timestamp`` =
+    ``received_timestamp`` = the system time of delivery.
+
+    ``batch_publications=True`` (the composed chain in lock-step): every publication of this
+    executor's nodes is held and sent over DDS in one burst, in the order the publications were
+    made, when the spin's work is done: after the intra-process deliveries, before any wait
+    (also at the start of a ``spin_once``, for what was published between spins), and on
+    :meth:`flush`. Readers in other processes get the same messages in the same order, a tick's
+    worth at once, instead of one at a time spread over the tick. That is what it is for: on
+    this machine a publication to a reader in another process costs the publishing thread
+    ~15-20 us in a burst and ~130 us when it has to wake the reader (measured with one remote
+    reader, docs/architecture.md "Speed"). The wall time at which a message leaves is then
+    the end of the chain's work, not the instant it was made: not for real-time runs.
+
+    ``dds_poll_period`` [s wall] (0: every spin; the composed chain in lock-step: 5 ms): a spin
+    that did intra-process work skips the DDS wait set (``rmw_wait`` with a zero timeout costs
+    ~120 us here, p50) when DDS was looked at less than this long ago; DDS entities (readers of
+    other processes' topics, timers, parameter services, QoS events) are then polled at least
+    every ``dds_poll_period`` while local work keeps coming, and waited on as usual when it
+    does not.
     """
 
     event_period = 0.25  # [s wall]
 
-    def __init__(self, *, context: Any = None) -> None:
+    def __init__(
+        self,
+        *,
+        context: Any = None,
+        intra_process: bool = False,
+        batch_publications: bool = False,
+        dds_poll_period: float = 0.0,
+    ) -> None:
         super().__init__(context=context)
+        self.intra_process = intra_process
+        self.batch_publications = batch_publications
+        self.dds_poll_period = dds_poll_period
+        self._last_poll = -math.inf
+        #: (subscription entry, CDR bytes) awaiting intra-process delivery, in publication order
+        self._local: collections.deque[tuple[tuple, bytes]] = collections.deque()
+        self._hooked: list[Any] = []  # publishers whose publish() also delivers locally
+        self._served: list[tuple[Any, str, int]] = []  # (subscription, topic, local publishers)
+        self._to_dds: set[str] = set()  # topics with a publisher outside the process
+        self.local_deliveries = 0  # messages delivered intra-process (a figure for benchmarks)
+        #: (publisher handle, CDR bytes) held for the next burst (``batch_publications``)
+        self._outbox: collections.deque[tuple[Any, bytes]] = collections.deque()
+        self.batched = 0  # publications sent in bursts
+        self.bursts = 0
         self._key: tuple | None = None
         self._ws: Any = None
         self._subs: list[tuple[int, Any, Any, bool, Any, bool]] = []
@@ -105,11 +168,15 @@ class LeanExecutor(Executor):
             guards.extend(node.guards)
             events.extend(node.waitables)
         key = tuple(map(id, (*subs, *timers, *services, *clients, *guards, *events)))
+        if self._hooking:  # a new publisher may feed a subscription here, or must be batched
+            key += tuple(id(p) for node in nodes for p in node.publishers)
         if key == self._key and self._ws is not None:
             return
         n_events = sum(w.get_num_entities().num_events for w in events)
         if any(w.get_num_entities().num_subscriptions for w in events):
             raise RuntimeError("LeanExecutor: waitables other than QoS events are not supported")
+        if self._hooking:
+            subs = self._route(nodes, subs)
         self._ws = _rclpy.WaitSet(
             len(subs),
             len(guards) + 2,
@@ -119,28 +186,132 @@ class LeanExecutor(Executor):
             n_events,
             self._context.handle,
         )
-        self._subs = [
-            (
-                s.handle.pointer,
-                s.handle,
-                s.msg_type,
-                s.raw,
-                s.callback,
-                s._callback_type is Subscription.CallbackType.MessageOnly,
-            )
-            for s in subs
-        ]
+        self._subs = [_entry(s) for s in subs]
         self._timers, self._services, self._clients = timers, services, clients
         self._guards, self._events = guards, events
         self._key = key
 
+    # -- intra-process delivery and batched publications ---------------------------------
+    @property
+    def _hooking(self) -> bool:
+        return self.intra_process or self.batch_publications
+
+    def _route(self, nodes: list[Node], subs: list[Any]) -> list[Any]:
+        """Hook the publishers of topics read in this process (every publisher, with
+        ``batch_publications``); the subscriptions left for the DDS wait set."""
+        for pub in self._hooked:
+            pub.__dict__.pop("publish", None)  # back to Publisher.publish
+        before = {id(sub) for sub, _, _ in self._served}
+        self._hooked, self._served = [], []
+        pubs: dict[str, list[Any]] = collections.defaultdict(list)
+        for node in nodes:
+            for pub in node.publishers:
+                pubs[pub.topic_name].append(pub)
+        readers: dict[str, list[tuple]] = collections.defaultdict(list)
+        dds = []
+        for sub in subs:
+            topic = sub.topic_name
+            local = pubs.get(topic, []) if self.intra_process else []
+            if (
+                not local
+                or topic in self._to_dds
+                or any(p.msg_type is not sub.msg_type for p in local)
+            ):
+                dds.append(sub)
+                continue
+            with sub.handle:
+                if sub.handle.get_publisher_count() > len(local):  # a publisher elsewhere
+                    self._to_dds.add(topic)
+                    dds.append(sub)
+                    continue
+                entry = _entry(sub)
+                if id(sub) not in before:
+                    # what reached its reader before the publishers were hooked (published
+                    # since the entities changed): delivered now, ahead of what comes next
+                    while (taken := sub.handle.take_message(sub.msg_type, True)) is not None:
+                        self._local.append((entry, taken[0]))
+            readers[topic].append(entry)
+            self._served.append((sub, topic, len(local)))
+        for topic, plist in pubs.items():
+            entries = readers.get(topic)
+            if entries is None and not self.batch_publications:
+                continue
+            for pub in plist:
+                pub.publish = self._local_publish(pub, tuple(entries or ()))
+                self._hooked.append(pub)
+        return dds
+
+    def _local_publish(self, pub: Any, entries: tuple) -> Callable[[Any], None]:
+        """``pub.publish`` that also queues the message for this process's readers (and,
+        with ``batch_publications``, holds it for the next burst instead of sending it now)."""
+        handle, msg_type, local = pub.handle, pub.msg_type, self._local
+        batch, outbox = self.batch_publications, self._outbox
+        check_for_type_support(msg_type)
+        serialize = _rclpy.rclpy_serialize
+
+        def publish(msg: Any) -> None:
+            if isinstance(msg, bytes):
+                data = msg
+            elif isinstance(msg, msg_type):
+                data = serialize(msg, msg_type)
+            else:
+                raise TypeError(f"Expected {msg_type}, got {type(msg)}")
+            if batch:
+                outbox.append((handle, data))
+            else:
+                with handle:
+                    handle.publish_raw(data)
+            for entry in entries:
+                local.append((entry, data))
+
+        return publish
+
+    def _check_served(self) -> None:
+        """A topic served intra-process that gained a publisher elsewhere goes back to DDS."""
+        for sub, topic, n_local in self._served:
+            if topic in self._to_dds:
+                continue
+            with sub.handle:
+                if sub.handle.get_publisher_count() <= n_local:
+                    continue
+                while sub.handle.take_message(sub.msg_type, True) is not None:
+                    pass  # local samples, delivered already
+            self._to_dds.add(topic)
+            for pub in self._hooked:  # at once: the next publish goes out over DDS only
+                if pub.topic_name == topic:
+                    pub.__dict__.pop("publish", None)
+            self._dirty = True
+            self._key = None  # route again even though the entities are the same
+
+    def _deliver(self) -> None:
+        """Every queued intra-process message, and those its callbacks publish, in order."""
+        local = self._local
+        deserialize = _rclpy.rclpy_deserialize
+        while local:
+            (_ptr, _handle, msg_type, raw, callback, message_only), data = local.popleft()
+            self.local_deliveries += 1
+            msg = data if raw else deserialize(data, msg_type)
+            if message_only:
+                callback(msg)
+            else:
+                now = time.time_ns()
+                callback(msg, {"source_timestamp": now, "received_timestamp": now})
+
     def spin_once(self, timeout_sec: float | None = None) -> None:
-        """Wait up to ``timeout_sec`` (None: forever) and run everything that became ready."""
+        """Wait up to ``timeout_sec`` (None: forever) and run everything that became ready
+        (with ``intra_process``: first what this process published, without waiting; with
+        ``batch_publications``: the held publications are sent before waiting and at the end)."""
         if self._is_shutdown:
             return
         if self._dirty or self._ws is None:
             self._dirty = False  # first: a wake() during the rebuild marks it again
             self._rebuild(self.get_nodes())
+        if self._local or self._outbox:
+            self._pump()
+            timeout_sec = 0.0  # then only look at DDS: new local messages are run below
+            if time.monotonic() - self._last_poll < self.dds_poll_period:
+                return  # DDS was looked at a moment ago: the local work was this spin's
+        self._last_poll = time.monotonic()
         ws = self._ws
         ws.clear_entities()
         for entry in self._subs:
@@ -161,6 +332,8 @@ class LeanExecutor(Executor):
             if now >= self._next_events:
                 events, services = self._events, self._services
                 self._next_events = now + self.event_period
+                if self._served:
+                    self._check_served()
                 for w in events:
                     w.add_to_wait_set(ws)
                 for srv in services:
@@ -206,6 +379,44 @@ class LeanExecutor(Executor):
             for g in self._guards:
                 if g.handle.pointer in ready:
                     _run_sync(self._take_guard_condition(g))
+        if self._local or self._outbox:
+            self._pump()
+
+    def _pump(self) -> None:
+        """Deliver what is queued in the process, then send what is held, until both are empty."""
+        while self._local or self._outbox:
+            self._deliver()
+            self.flush()
+
+    def flush(self) -> None:
+        """Send the publications held for the burst, in the order they were made."""
+        outbox = self._outbox
+        if not outbox:
+            return
+        self.bursts += 1
+        self.batched += len(outbox)
+        while outbox:
+            handle, data = outbox.popleft()
+            with handle:
+                handle.publish_raw(data)
+
+
+def _entry(sub: Any) -> tuple:
+    """What the executor needs of a subscription to take and call it."""
+    return (
+        sub.handle.pointer,
+        sub.handle,
+        sub.msg_type,
+        sub.raw,
+        sub.callback,
+        sub._callback_type is Subscription.CallbackType.MessageOnly,
+    )
+
+
+def intra_process_enabled() -> bool:
+    """Intra-process delivery for composed nodes, unless ``BALLOON_INTRA_PROCESS=0`` (a
+    development and test switch: every message through DDS, as before 2026-12-13)."""
+    return os.environ.get("BALLOON_INTRA_PROCESS", "1") != "0"
 
 
 class IdleGc:

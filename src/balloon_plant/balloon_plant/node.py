@@ -34,6 +34,7 @@ from balloon_common.cdr import WriterCache, checked_writer
 from balloon_common.node_util import (
     IdleGc,
     LeanExecutor,
+    intra_process_enabled,
     refuse_unknown_parameters,
     run_node,
     sec_nsec,
@@ -620,16 +621,42 @@ def _run(node: PlantNode, executor) -> int:
     wall = time.monotonic() - wall0
     sim = node.step * node.params.dt_plant
     log.info(f"DONE: {sim:.2f} s of sim time in {wall:.2f} s wall ({sim / max(wall, 1e-9):.1f}x)")
+    if executor.intra_process:
+        served = sorted({topic for _, topic, _ in executor._served} - executor._to_dds)
+        back = sorted(executor._to_dds)
+        executor.flush()
+        log.info(
+            f"intra-process: {executor.local_deliveries} messages delivered in the process on "
+            f"{', '.join(served) or 'no topic'}"
+            + (f"; back to DDS: {', '.join(back)}" if back else "")
+            + (
+                f"; {executor.batched} publications sent in {executor.bursts} bursts"
+                if executor.batch_publications
+                else ""
+            )
+        )
     return 0
 
 
 def run_with(plant: PlantNode, *others: Node) -> int:
     """The plant's run loop, in one LeanExecutor with ``others`` (the nodes composed with it
-    in one process: ``chain_node``); its exit code."""
-    executor = LeanExecutor()
+    in one process, ``chain_node``: intra-process delivery between them and, in lock-step, a
+    tick's publications to the other processes in one burst; see LeanExecutor); its exit
+    code."""
+    ipc = bool(others) and intra_process_enabled()
+    lockstep = not plant.cfg["realtime"]
+    executor = LeanExecutor(
+        intra_process=ipc,
+        batch_publications=ipc and lockstep,
+        dds_poll_period=0.005 if ipc and lockstep else 0.0,
+    )
     for node in (plant, *others):
         executor.add_node(node)
-    return _run(plant, executor)
+    try:
+        return _run(plant, executor)
+    finally:
+        if executor._context.ok():  # what the last tick published (a SIGINT shut rclpy down)
+            executor.flush()
 
 
 def main(args: list[str] | None = None) -> int:

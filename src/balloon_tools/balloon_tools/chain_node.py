@@ -4,9 +4,13 @@ ROS 2 composition for rclpy: the three node shells of ``plant_node``, ``sensors_
 ``controller_node``, each with its own name, parameter file and node-local arguments, in one
 process, served by one :class:`~balloon_common.node_util.LeanExecutor` in the plant's run loop.
 Topics, messages, QoS, parameters and the lock-step barrier are those of the separate
-processes; only the transport changes: Fast DDS delivers between endpoints of the same
-participant intra-process (no shared-memory segment, no wake-up of another process). The
-recorder and the arbiter stay in their own processes (off the chain, on the other core).
+processes; only the transport changes: a topic that only this process publishes reaches its
+readers here from the ``publish`` call (LeanExecutor's intra-process delivery), and, in
+lock-step, a tick's publications go out over DDS to the other processes in one burst when the
+tick's work is done (``batch_publications``: a sample that wakes a reader in another process
+costs ~130 us here, one in a burst ~15-20 us; docs/architecture.md "Speed").
+``BALLOON_INTRA_PROCESS=0`` switches both off. The recorder and the arbiter stay in their own
+processes (off the chain, on the other core).
 
 Usage (what ``scripts/sil.sh --composed`` runs)::
 
