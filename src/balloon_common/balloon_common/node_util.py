@@ -414,8 +414,9 @@ def _entry(sub: Any) -> tuple:
 
 
 def intra_process_enabled() -> bool:
-    """Intra-process delivery for composed nodes, unless ``BALLOON_INTRA_PROCESS=0`` (a
-    development and test switch: every message through DDS, as before 2026-12-13)."""
+    """Intra-process delivery (and, in lock-step, the bursts and the DDS poll period that build
+    on it) for composed nodes, unless ``BALLOON_INTRA_PROCESS=0``: a development and comparison
+    switch, every message through DDS at the instant it is published, as before 2026-12-13."""
     return os.environ.get("BALLOON_INTRA_PROCESS", "1") != "0"
 
 
