@@ -388,6 +388,24 @@ class LeanExecutor(Executor):
             self._deliver()
             self.flush()
 
+    def delivery_report(self) -> str | None:
+        """One line on the intra-process delivery so far (None without ``intra_process``):
+        messages delivered in the process and on which topics, topics gone back to DDS, bursts."""
+        if not self.intra_process:
+            return None
+        served = sorted({topic for _, topic, _ in self._served} - self._to_dds)
+        back = sorted(self._to_dds)
+        return (
+            f"intra-process: {self.local_deliveries} messages delivered in the process on "
+            f"{', '.join(served) or 'no topic'}"
+            + (f"; back to DDS: {', '.join(back)}" if back else "")
+            + (
+                f"; {self.batched} publications sent in {self.bursts} bursts"
+                if self.batch_publications
+                else ""
+            )
+        )
+
     def flush(self) -> None:
         """Send the publications held for the burst, in the order they were made."""
         outbox = self._outbox

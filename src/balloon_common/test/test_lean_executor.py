@@ -76,6 +76,8 @@ def test_intra_process_delivery_once_in_order_and_dds_for_other_processes(graph)
     assert got_raw == [serialize_message(Int32(data=v)) for v in (1, 2, 3)]
     assert len(got_info) == 3 and all(i["received_timestamp"] > 0 for i in got_info)
     assert ex.local_deliveries == 9
+    assert ex.delivery_report() == f"intra-process: 9 messages delivered in the process on {TOPIC}"
+    assert ex_other.delivery_report() is None
     # the DDS copies of the local publications are never delivered a second time ...
     end = time.monotonic() + 0.6  # past event_period: the served topics are checked again
     while time.monotonic() < end:

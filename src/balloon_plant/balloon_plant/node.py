@@ -621,20 +621,10 @@ def _run(node: PlantNode, executor) -> int:
     wall = time.monotonic() - wall0
     sim = node.step * node.params.dt_plant
     log.info(f"DONE: {sim:.2f} s of sim time in {wall:.2f} s wall ({sim / max(wall, 1e-9):.1f}x)")
-    if executor.intra_process:
-        served = sorted({topic for _, topic, _ in executor._served} - executor._to_dds)
-        back = sorted(executor._to_dds)
-        executor.flush()
-        log.info(
-            f"intra-process: {executor.local_deliveries} messages delivered in the process on "
-            f"{', '.join(served) or 'no topic'}"
-            + (f"; back to DDS: {', '.join(back)}" if back else "")
-            + (
-                f"; {executor.batched} publications sent in {executor.bursts} bursts"
-                if executor.batch_publications
-                else ""
-            )
-        )
+    executor.flush()  # the last tick's publications (counted in the report)
+    report = executor.delivery_report()
+    if report:
+        log.info(report)
     return 0
 
 
@@ -655,7 +645,7 @@ def run_with(plant: PlantNode, *others: Node) -> int:
     try:
         return _run(plant, executor)
     finally:
-        if executor._context.ok():  # what the last tick published (a SIGINT shut rclpy down)
+        if executor.context.ok():  # what the last tick published (a SIGINT shut rclpy down)
             executor.flush()
 
 
