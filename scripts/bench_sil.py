@@ -47,14 +47,22 @@ def _node_procs(root: psutil.Process) -> dict[str, psutil.Process]:
     return out
 
 
-def _cpu(p: psutil.Process) -> tuple[float, float] | None:
-    """(CPU seconds of the whole process, of its main (Python) thread)."""
+def _cpu(p: psutil.Process) -> tuple[float, float, int, int] | None:
+    """(CPU seconds of the whole process, of its main (Python) thread, the main thread's
+    voluntary and involuntary context switches: a voluntary one is a wait)."""
     try:
         t = p.cpu_times()
         main = next((th for th in p.threads() if th.id == p.pid), None)
-    except psutil.Error:
+        status = Path(f"/proc/{p.pid}/task/{p.pid}/status").read_text()
+    except (psutil.Error, OSError):
         return None
-    return t.user + t.system, (main.user_time + main.system_time) if main else 0.0
+    sw = dict(line.split(":\t") for line in status.splitlines() if "ctxt_switches" in line)
+    return (
+        t.user + t.system,
+        (main.user_time + main.system_time) if main else 0.0,
+        int(sw.get("voluntary_ctxt_switches", 0)),
+        int(sw.get("nonvoluntary_ctxt_switches", 0)),
+    )
 
 
 def main() -> int:
@@ -118,6 +126,12 @@ def main() -> int:
     sim, wall, rtf = (float(m.group(i)) for i in (1, 2, 3)) if m else (a.duration, 0.0, 0.0)
     cpu = {n: (last[n][0] - start[n][0]) / sim for n in sorted(last) if n in start}
     cpu_main = {n: (last[n][1] - start[n][1]) / sim for n in sorted(last) if n in start}
+    ticks = sim / 0.05
+    switches = {
+        n: ((last[n][2] - start[n][2]) / ticks, (last[n][3] - start[n][3]) / ticks)
+        for n in sorted(last)
+        if n in start
+    }
     res = {
         "scenario": a.scenario,
         "sim_s": sim,
@@ -127,19 +141,23 @@ def main() -> int:
         "cpu_s_per_sim_s": cpu,
         "cpu_s_per_sim_s_total": sum(cpu.values()),
         "cpu_s_per_sim_s_main_thread": cpu_main,
+        "main_thread_switches_per_tick": switches,
         "load_before": load0,
         "load_after": os.getloadavg(),
     }
     stats = out / "bag" / "recorder_stats.json"
     if stats.exists():
         counts = json.loads(stats.read_text())["counts"]
-        ticks = sim / 0.05
         res["messages_per_tick"] = {k: v / ticks for k, v in counts.items()}
     print(f"SIL {a.scenario} {sim:.0f} s sim in {wall:.1f} s wall: {rtf:.1f}x real time")
     print(f"load average before {load0[0]:.2f}, after {res['load_after'][0]:.2f}")
-    print("CPU seconds per sim second (process / its main Python thread):")
+    print(
+        "CPU seconds per sim second (process / its main Python thread);"
+        " main thread's context switches per tick (voluntary = waits / involuntary = preempted):"
+    )
     for n, v in cpu.items():
-        print(f"  {n:14s} {v:6.3f} / {cpu_main[n]:6.3f}")
+        vol, invol = switches[n]
+        print(f"  {n:14s} {v:6.3f} / {cpu_main[n]:6.3f}    {vol:6.2f} / {invol:5.2f}")
     print(f"  {'total':14s} {res['cpu_s_per_sim_s_total']:6.3f}  (2 cores: RTF <= 2 / total)")
     if "messages_per_tick" in res:
         print("messages recorded per 50 ms tick:")
