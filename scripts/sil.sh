@@ -20,8 +20,15 @@
 #   --stop-on-release      end the flight at the arbiter's release (the plant stops within a
 #                          few ticks of it: the arbiter is outside the lock-step loop)
 #   --rt-priority N        run plant, sensor and controller nodes SCHED_FIFO at priority N (1-99;
-#                          needs CAP_SYS_NICE): the control chain of a --realtime run then keeps
-#                          its latency on a loaded machine, as on a flight computer
+#                          needs CAP_SYS_NICE; 0 = the normal scheduler): the control chain of a
+#                          --realtime run then keeps its latency on a loaded machine, as on a
+#                          flight computer. Default: lock-step 10 where permitted (else 0: the
+#                          run says so), --realtime 0. Lock-step results do not depend on it, the
+#                          speed does: under the normal scheduler every wake-up of another thread
+#                          preempts the chain (20-70 times per tick measured, 2-core machine);
+#                          the recorder and arbiter stay on the normal scheduler, and the plant
+#                          never runs more than 0.25 s (recorder) / 2 s (arbiter) of sim time
+#                          ahead of them (plant parameters recorder_max_lag, arbiter_max_lag)
 #   --out DIR              run directory (default runs/<scenario>-s<seed>-<UTC time>)
 #   --domain-id N          ROS_DOMAIN_ID (default: a free one, held with a lock file)
 #   --no-analysis          skip `balloon analyze` at the end
@@ -62,9 +69,16 @@ done
 [ -z "$DURATION" ] || [[ "$DURATION" =~ ^[0-9]+([.][0-9]+)?$ ]] || die "--duration must be a positive number of seconds, got '$DURATION'"
 [ -z "$DOMAIN" ] || { [[ "$DOMAIN" =~ ^[0-9]+$ ]] && [ "$DOMAIN" -le 232 ]; } || die "--domain-id must be an integer in [0, 232], got '$DOMAIN'"
 [ -z "$PARAMS" ] || [ -f "$PARAMS" ] || die "--params: no such file '$PARAMS'"
+RTNOTE=""
 if [ -n "$RTPRIO" ]; then
-  { [[ "$RTPRIO" =~ ^[0-9]+$ ]] && [ "$RTPRIO" -ge 1 ] && [ "$RTPRIO" -le 99 ]; } || die "--rt-priority must be an integer in [1, 99], got '$RTPRIO'"
-  chrt -f "$RTPRIO" true 2>/dev/null || die "--rt-priority: SCHED_FIFO not permitted here (needs CAP_SYS_NICE)"
+  { [[ "$RTPRIO" =~ ^[0-9]+$ ]] && [ "$RTPRIO" -le 99 ]; } || die "--rt-priority must be an integer in [0, 99], got '$RTPRIO'"
+  if [ "$RTPRIO" = 0 ]; then RTPRIO=""
+  else chrt -f "$RTPRIO" true 2>/dev/null || die "--rt-priority: SCHED_FIFO not permitted here (needs CAP_SYS_NICE)"
+  fi
+elif [ "$REALTIME" = 0 ]; then  # lock-step default: the chain SCHED_FIFO where permitted
+  if chrt -f 10 true 2>/dev/null; then RTPRIO=10 RTNOTE="control chain SCHED_FIFO 10"
+  else RTNOTE="control chain on the normal scheduler (SCHED_FIFO not permitted here)"
+  fi
 fi
 
 cd "$ROOT"
@@ -200,6 +214,7 @@ trap on_signal INT TERM
 trap 'for p in "${PID[@]}"; do kill -KILL -- "-$p" 2>/dev/null; done' EXIT
 
 echo "sil.sh: run directory $OUT (ROS_DOMAIN_ID=$ROS_DOMAIN_ID, scenario $SCENARIO, seed $SEED)"
+[ -n "$RTNOTE" ] && echo "sil.sh: $RTNOTE"
 t_start=$SECONDS
 for n in "${NODES[@]}"; do
   [ "$n" = plant ] && continue

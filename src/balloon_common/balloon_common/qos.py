@@ -18,7 +18,7 @@ from rclpy.qos import (
     ReliabilityPolicy,
 )
 
-__all__ = ["CLOCK_QOS", "DATA_QOS", "DECISION_QOS", "OUTPUT_QOS"]
+__all__ = ["CLOCK_QOS", "DATA_QOS", "DECISION_QOS", "FOLLOWER_QOS", "OUTPUT_QOS"]
 
 DATA_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,
@@ -41,6 +41,14 @@ DECISION_QOS = QoSProfile(
 # /clock: RELIABLE so lock-stepped timers never miss a tick (rclpy's clock subscriber is
 # best effort and matches a reliable publisher).
 CLOCK_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=10,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+# progress of the nodes outside the lock-step loop (/recorder/status, and the plant's reader of
+# /drop/status): only the newest sample matters; VOLATILE, so compatible with any writer
+FOLLOWER_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,
     depth=10,
     reliability=ReliabilityPolicy.RELIABLE,

@@ -14,6 +14,7 @@ __all__ = [
     "IMU",
     "MAG",
     "PLANT_STATE",
+    "RECORDER_STATUS",
     "RELEASE_TRUTH",
     "SENSOR_SYNC",
     "SENSOR_TRUTH",
@@ -37,6 +38,9 @@ ACTUATOR_COMMAND = "/actuator/command"  # balloon_msgs/ActuatorCommand, control 
 CONTROLLER_STATUS = "/controller/status"  # balloon_msgs/ControllerStatus, control rate
 DROP_STATUS = "/drop/status"  # balloon_msgs/DropStatus, control rate
 DROP_RELEASE = "/drop/release"  # balloon_msgs/ReleaseCommand, once
+# balloon_msgs/RecorderStatus, the recorder's progress (4 Hz sim): the lock-stepped plant paces
+# itself with it; not in ALL_TOPICS, not recorded
+RECORDER_STATUS = "/recorder/status"
 
 ALL_TOPICS = {
     CLOCK: "rosgraph_msgs/msg/Clock",

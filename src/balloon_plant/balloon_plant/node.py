@@ -8,7 +8,11 @@ the physics is :class:`balloon_plant.sim.Plant`. Parameters: every entry of
 Modes
 - lock-step (default): advance one control period only once the command stamped at the
   current control tick has arrived; if it does not come within ``command_timeout`` wall
-  seconds, name the silent topic and exit with code 3.
+  seconds, name the silent topic and exit with code 3. Nor run more than ``recorder_max_lag``
+  / ``arbiter_max_lag`` of sim time ahead of the nodes outside the loop that are in the graph
+  (the recorder's /recorder/status, the arbiter's /drop/status): if the loop outran them,
+  their transport queues and reader histories would overflow and lose messages; a follower
+  that stays behind for ``command_timeout`` is named and the run exits with code 3 too.
 - real time (``realtime: true``): pace plant steps with the wall clock and hold the latest
   command (zero-order hold), never wait; with no command newer than ``command_watchdog`` the
   stepper driver's watchdog brakes the carriage to rest (:mod:`balloon_plant.watchdog`).
@@ -17,10 +21,12 @@ Modes
 from __future__ import annotations
 
 import math
+import struct
 import sys
 import time
 from array import array
 from collections import OrderedDict
+from functools import partial
 
 import numpy as np
 from builtin_interfaces.msg import Time
@@ -40,12 +46,14 @@ from balloon_common.node_util import (
     sec_nsec,
     sec_to_stamp,
 )
-from balloon_common.qos import CLOCK_QOS, DATA_QOS, DECISION_QOS
+from balloon_common.qos import CLOCK_QOS, DATA_QOS, DECISION_QOS, FOLLOWER_QOS
 from balloon_msgs.msg import (
     ActuatorCommand,
     ActuatorState,
     DisturbanceTruth,
+    DropStatus,
     PlantState,
+    RecorderStatus,
     ReleaseCommand,
     ReleaseTruth,
     SensorTruth,
@@ -82,6 +90,23 @@ NODE_PARAMS: dict[str, tuple[float, float, float, str]] = {
         "[s sim] real time: brake the carriage to rest when no command is newer (0 = off)",
     ),
     "watchdog_brake_accel": (0.5, 0.01, 10.0, "[m/s^2] real time: watchdog deceleration"),
+    # lock-step pacing with the nodes outside the loop (module docstring): the recorder's
+    # Fast DDS shared-memory port holds 512 messages of every topic (~24 per tick); the
+    # arbiter's histories hold 200 ticks
+    "recorder_max_lag": (
+        0.25,
+        0.0,
+        1e4,
+        "[s sim] lock-step: run at most this far ahead of the recorder's /recorder/status when"
+        " it is in the graph (0 = do not pace)",
+    ),
+    "arbiter_max_lag": (
+        2.0,
+        0.0,
+        1e4,
+        "[s sim] lock-step: run at most this far ahead of the arbiter's /drop/status when it is"
+        " in the graph (0 = do not pace)",
+    ),
 }
 NODE_FLAGS: dict[str, tuple[bool, str]] = {
     "realtime": (False, "pace with the wall clock instead of lock-step"),
@@ -90,6 +115,20 @@ NODE_FLAGS: dict[str, tuple[bool, str]] = {
     "stop_on_release": (False, "end the run at the release instant"),
 }
 _TRUTH_HISTORY = 400  # control ticks kept to judge a late release command (20 s at 20 Hz)
+#: the nodes outside the lock-step loop whose progress the plant paces with (a message type
+#: that starts with a std_msgs/Header stamped with the sim time the node has reached) and the
+#: parameter of how far the plant may run ahead of each
+FOLLOWERS = {
+    topics.RECORDER_STATUS: (RecorderStatus, "recorder_max_lag"),
+    topics.DROP_STATUS: (DropStatus, "arbiter_max_lag"),
+}
+
+
+def header_stamp_ns(data: bytes) -> int:
+    """The header stamp [ns] of a CDR message that starts with a std_msgs/Header (after the
+    4-byte encapsulation: int32 sec, uint32 nanosec, in the byte order it names)."""
+    sec, nanosec = struct.unpack_from("<iI" if data[1] == 1 else ">iI", data, 4)
+    return sec * 1_000_000_000 + nanosec
 
 
 def _vec(v) -> Vector3:
@@ -200,6 +239,20 @@ class PlantNode(Node):
         self.create_subscription(
             ReleaseCommand, topics.DROP_RELEASE, self._on_release, DECISION_QOS
         )
+        # lock-step pacing with the nodes outside the loop (see the module docstring)
+        self._followers: dict[str, tuple[object, int]] = {}  # topic -> (subscription, lag ns)
+        self.progress: dict[str, int] = {}  # follower topic -> newest stamp [ns sim]
+        self.paced: dict[str, list[float]] = {}  # follower topic -> [waits, wall s waited]
+        for topic, (msg_type, lag_param) in FOLLOWERS.items():
+            lag_ns = round(node[lag_param] * 1e9)
+            if node["realtime"] or lag_ns == 0:
+                continue
+            self.progress[topic] = -(2**62)
+            self.paced[topic] = [0, 0.0]
+            sub = self.create_subscription(
+                msg_type, topic, partial(self._on_progress, topic), FOLLOWER_QOS, raw=True
+            )
+            self._followers[topic] = (sub, lag_ns)
 
     # -- callbacks ---------------------------------------------------------------------------
     def _stamp_step(self, stamp) -> int:
@@ -215,6 +268,39 @@ class PlantNode(Node):
         if self.cfg["realtime"]:
             self.u = u
             self.watchdog.command(k * self.params.dt_plant)
+
+    def _on_progress(self, topic: str, data: bytes) -> None:
+        stamp = header_stamp_ns(data)
+        if stamp > self.progress[topic]:
+            self.progress[topic] = stamp
+
+    def pace(self, executor) -> str | None:
+        """Lock-step: before stepping past the current tick t_k, wait until every follower in
+        the graph has reached t_k less its allowed lag; None, or the error when one stays
+        behind for ``command_timeout`` wall seconds."""
+        t_ns = self.step * self.dt_ns
+        for topic, (sub, lag_ns) in self._followers.items():
+            need = t_ns - lag_ns
+            if need <= 0 or self.progress[topic] >= need or sub.get_publisher_count() == 0:
+                continue  # far enough, or no such node in the graph
+            t0 = time.monotonic()
+            deadline = t0 + self.cfg["command_timeout"]
+            while self.progress[topic] < need:
+                executor.spin_once(timeout_sec=0.05)
+                if sub.get_publisher_count() == 0:
+                    break  # the follower left the graph
+                if time.monotonic() > deadline:
+                    have = self.progress[topic] / 1e9
+                    return (
+                        f"lock-step: {topic} has not reached t = {need / 1e9:.3f} s within "
+                        f"{self.cfg['command_timeout']} s (it is at "
+                        f"{have if have > -1e9 else float('nan'):.3f} s): that node is stuck; "
+                        "stopping"
+                    )
+            waited = self.paced[topic]
+            waited[0] += 1
+            waited[1] += time.monotonic() - t0
+        return None
 
     def _on_release(self, msg: ReleaseCommand) -> None:
         if self.release_done:
@@ -609,6 +695,10 @@ def _run(node: PlantNode, executor) -> int:
                     f"{node.cfg['command_timeout']} s: the controller is silent; stopping"
                 )
                 return 3
+        error = node.pace(executor)
+        if error:
+            log.error(error)
+            return 3
         node.u = node.commands.pop(node.step)
         node.advance_tick()
         node.publish_step()
@@ -621,6 +711,11 @@ def _run(node: PlantNode, executor) -> int:
     wall = time.monotonic() - wall0
     sim = node.step * node.params.dt_plant
     log.info(f"DONE: {sim:.2f} s of sim time in {wall:.2f} s wall ({sim / max(wall, 1e-9):.1f}x)")
+    if node.paced:
+        waits = ", ".join(
+            f"{topic} {int(n)} times ({s:.2f} s wall)" for topic, (n, s) in node.paced.items()
+        )
+        log.info(f"lock-step pacing: waited for {waits}")
     executor.flush()  # the last tick's publications (counted in the report)
     report = executor.delivery_report()
     if report:

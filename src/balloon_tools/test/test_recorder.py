@@ -78,6 +78,10 @@ def _stop(proc: subprocess.Popen, sig: int = signal.SIGINT, timeout: float = 15.
     return out or ""
 
 
+def _ns(stamp: Any) -> int:
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
 def _kill(proc: subprocess.Popen) -> None:
     if proc.poll() is None:
         proc.kill()
@@ -127,6 +131,14 @@ class Graph:
         self.extra = pub(String, "/test/extra", best_effort)
         self.types = (Clock, PlantState, ActuatorCommand, EstimatorState, Imu, ReleaseTruth, String)
         self.k = 0
+        # the recorder's progress (/recorder/status)
+        from balloon_common.qos import FOLLOWER_QOS
+        from balloon_msgs.msg import RecorderStatus
+
+        self.statuses: list[Any] = []
+        n.create_subscription(
+            RecorderStatus, "/recorder/status", self.statuses.append, FOLLOWER_QOS
+        )
 
     def mark(self) -> dict[str, int]:
         """Matched counts before a recorder starts (``wait_matched`` waits for one more)."""
@@ -240,11 +252,32 @@ def test_round_trip_sigint(graph: Graph, tmp_path: Path) -> None:
         graph.wait_matched(proc, base, extra=True)
         k0 = graph.k
         n = 300
+        del graph.statuses[:]
         graph.publish(n)
+        last = round((k0 + n - 1) * DT * 1e9)
+        deadline = time.monotonic() + 10.0
+        while time.monotonic() < deadline and not (
+            graph.statuses and _ns(graph.statuses[-1].header.stamp) >= last - 50_000_000
+        ):
+            graph.executor.spin_once(timeout_sec=0.05)
         out = _stop(proc, signal.SIGINT)
     finally:
         _kill(proc)
     assert proc.returncode == 0, out
+    # progress: a /recorder/status when /clock has advanced by 0.05 s (status_period) since the
+    # last one (the /clock messages of one wake-up give one), stamped with the newest /clock
+    # taken, up to the last one but for one period; counts that only grow
+    st = graph.statuses
+    stamps = np.array([_ns(m.header.stamp) for m in st])
+    assert len(st) >= 3, len(st)
+    assert np.all(np.diff(stamps) >= 50_000_000 - 1000), np.diff(stamps)
+    assert stamps[-1] >= last - 50_000_000 and stamps[-1] <= last
+    assert [m.seq for m in st] == list(range(st[0].seq, st[0].seq + len(st)))
+    received = np.array([m.received for m in st])
+    assert np.all(np.diff(received) > 0)
+    assert all(m.received == m.written + m.backlog for m in st)
+    # (a tick is 6 messages; the newest status came within 0.05 s = 5 ticks of the end)
+    assert 6 * (n - 10) <= received[-1] <= 6 * n + 1, received[-1]
     assert (bag / "metadata.yaml").is_file()
     assert (bag / "recorder_stats.json").is_file()
 
@@ -252,6 +285,7 @@ def test_round_trip_sigint(graph: Graph, tmp_path: Path) -> None:
     assert data.problems == [], data.problems
     for topic in TOPICS:
         assert topic in data, f"{topic} missing"
+    assert "/recorder/status" not in data  # its own progress is not recorded
     # every message that was published reached the bag, with the right content
     ps = data["/plant/state"]
     seqs = list(ps["seq"].astype(int))
