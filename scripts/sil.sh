@@ -17,8 +17,8 @@
 #                          a tick's publications leave in one burst): the same topics,
 #                          messages and results, faster; recorder and arbiter stay
 #                          separate. logs/plant.log, sensors.log, controller.log -> chain.log
-#   --stop-on-release      end the flight at the arbiter's release (the plant stops within a
-#                          few ticks of it: the arbiter is outside the lock-step loop)
+#   --stop-on-release      end the flight at the arbiter's release (lock-step: the plant then
+#                          keeps within a tick of the arbiter, and stops a tick or two after it)
 #   --rt-priority N        run plant, sensor and controller nodes SCHED_FIFO at priority N (1-99;
 #                          needs CAP_SYS_NICE; 0 = the normal scheduler): the control chain of a
 #                          --realtime run then keeps its latency on a loaded machine, as on a

@@ -1,10 +1,10 @@
 """A lock-stepped plant (a real plant_node process) paces itself with the nodes outside the loop.
 
 This test node plays the controller (it answers every /plant/actuator_state t_k with the
-/actuator/command t_k the plant waits for) and a slow arbiter: its /drop/status advances by one
-control tick every 20 ms of wall time, while the plant alone could fly a tick in ~1 ms. The
+/actuator/command t_k the plant waits for) and a slow arbiter: its /arbiter/progress advances by
+one control tick every 20 ms of wall time, while the plant alone could fly a tick in ~1 ms. The
 plant must then never be more than ``arbiter_max_lag`` of sim time ahead of the newest
-/drop/status it could have received (else, in a SIL run, the arbiter's and recorder's queues
+/arbiter/progress it could have received (else, in a SIL run, the arbiter's and recorder's queues
 would overflow and lose messages: docs/architecture.md, "Lock-step protocol"), and must use the
 lag it is given (not wait for each status). A follower that stops advancing is named, and the
 plant exits 3, as it does for a silent controller.
@@ -19,8 +19,8 @@ from conftest import ROOT
 from rclpy.executors import SingleThreadedExecutor
 
 from balloon_common import topics
-from balloon_common.qos import DATA_QOS, OUTPUT_QOS
-from balloon_msgs.msg import ActuatorCommand, ActuatorState, DropStatus
+from balloon_common.qos import DATA_QOS, FOLLOWER_QOS, OUTPUT_QOS
+from balloon_msgs.msg import ActuatorCommand, ActuatorState, Progress
 
 PLANT = ROOT / "install/balloon_plant/lib/balloon_plant/plant_node"
 DT = 0.05  # control period [s]
@@ -32,14 +32,14 @@ def _sec(stamp) -> float:
 
 
 class _LoopAndFollower:
-    """Controller stand-in and a slow /drop/status publisher, in this test process."""
+    """Controller stand-in and a slow /arbiter/progress publisher, in this test process."""
 
     def __init__(self, ctx, stop_at: float | None) -> None:
         self.node = rclpy.create_node("pacing_test", context=ctx)
         self.ex = SingleThreadedExecutor(context=ctx)
         self.ex.add_node(self.node)
         self.cmd = self.node.create_publisher(ActuatorCommand, topics.ACTUATOR_COMMAND, OUTPUT_QOS)
-        self.status = self.node.create_publisher(DropStatus, topics.DROP_STATUS, OUTPUT_QOS)
+        self.status = self.node.create_publisher(Progress, topics.ARBITER_PROGRESS, FOLLOWER_QOS)
         self.node.create_subscription(ActuatorState, topics.ACTUATOR_STATE, self._on_act, DATA_QOS)
         self.ticks: list[tuple[float, float]] = []  # (wall, stamp) of each actuator state
         self.published: list[tuple[float, float]] = []  # (wall, stamp) of each status
@@ -60,7 +60,7 @@ class _LoopAndFollower:
             return
         if self.stop_at is not None and self.next_status > self.stop_at + 1e-9:
             return
-        m = DropStatus()
+        m = Progress()
         sec = round(self.next_status / DT) * DT
         m.header.stamp.sec = int(sec)
         m.header.stamp.nanosec = round((sec - int(sec)) * 1e9)
@@ -137,7 +137,7 @@ def test_plant_runs_at_most_the_allowed_lag_ahead_of_a_slow_follower(
             ahead.append(stamp - newest)
     # and it used its lag: ahead by up to LAG + one tick, not waiting for every status
     assert max(ahead) >= LAG - 1e-9, max(ahead)
-    m = re.search(r"waited for .*?/drop/status (\d+) times", text)
+    m = re.search(r"waited for .*?/arbiter/progress (\d+) times", text)
     assert m and int(m.group(1)) > 10, text
     # slow follower: 1 tick per 20 ms wall -> the 50 ticks took at least ~0.8 s
     flight = sim.ticks[-1][0] - sim.ticks[0][0]
@@ -153,6 +153,6 @@ def test_a_follower_that_stops_is_named_and_the_plant_exits_3(procs, ros_env, tm
         sim.ex.spin_once(timeout_sec=0.005)
     assert plant.poll() == 3, log.read_text()
     text = log.read_text()
-    assert "/drop/status has not reached t = 1.050 s within 1.5 s (it is at 1.000 s)" in text, text
+    assert "/arbiter/progress has not reached t = 1.050 s within 1.5 s (it is at 1.000 s)" in text
     # it stopped at the first tick past the allowed lag: t = 1.0 + LAG + one tick at most
     assert sim.ticks[-1][1] <= 1.0 + LAG + DT + 1e-9, sim.ticks[-1]

@@ -14,7 +14,7 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from balloon_common.topics import ALL_TOPICS
 
 MSG_DIR = ROOT / "src" / "balloon_msgs" / "msg"
-# every .msg file (RecorderStatus is not in ALL_TOPICS: the recorder does not record it)
+# every .msg file (Progress is not in ALL_TOPICS: the recorder does not record it)
 CUSTOM = sorted(f"balloon_msgs/msg/{p.stem}" for p in MSG_DIR.glob("*.msg"))
 assert {t for t in ALL_TOPICS.values() if t.startswith("balloon_msgs/")} <= set(CUSTOM)
 

@@ -211,9 +211,10 @@ def test_composed_chain_flies_in_real_time(tmp_path):
 
 
 def test_stop_on_release_ends_the_flight_at_the_release(tmp_path):
-    """``--stop-on-release``: the plant ends the run at the arbiter's release (within a few
-    ticks: the arbiter is outside the lock-step loop); the release and the capsule's true state
-    at it are those of the in-process run stopped at its release."""
+    """``--stop-on-release``: the plant ends the run at the arbiter's release (the arbiter is
+    outside the lock-step loop, but the plant then keeps within a tick of its /drop/status: it
+    stops a tick or two after the release); the release and the capsule's true state at it are
+    those of the in-process run stopped at its release."""
     from balloon_tools.runner import run
 
     scn = ROOT / "src/balloon_tools/balloon_tools/scenarios/faults/base.yaml"  # release at ~5 s
@@ -227,7 +228,7 @@ def test_stop_on_release_ends_the_flight_at_the_release(tmp_path):
         m["release_true_tilt_rate_deg_s"], rel=0, abs=1e-12
     )
     done = re.search(r"DONE: ([0-9.]+) s of sim time", (out / "logs" / "plant.log").read_text())
-    assert done and m["release_time_s"] <= float(done.group(1)) < m["release_time_s"] + 1.0
+    assert done and m["release_time_s"] <= float(done.group(1)) <= m["release_time_s"] + 0.2 + 1e-9
 
 
 @pytest.mark.parametrize("layout", [[], ["--composed"]], ids=["processes", "composed"])

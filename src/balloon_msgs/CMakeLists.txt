@@ -21,7 +21,7 @@ set(MSG_FILES
   msg/ReleaseTruth.msg
   msg/SensorSync.msg
   msg/SensorTruth.msg
-  msg/RecorderStatus.msg
+  msg/Progress.msg
 )
 
 rosidl_generate_interfaces(${PROJECT_NAME}

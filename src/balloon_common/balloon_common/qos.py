@@ -46,8 +46,8 @@ CLOCK_QOS = QoSProfile(
     reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.VOLATILE,
 )
-# progress of the nodes outside the lock-step loop (/recorder/status, and the plant's reader of
-# /drop/status): only the newest sample matters; VOLATILE, so compatible with any writer
+# progress of the nodes outside the lock-step loop (/recorder/progress, /arbiter/progress):
+# only the newest sample matters; VOLATILE, so compatible with any writer
 FOLLOWER_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,
     depth=10,

@@ -4,6 +4,7 @@ __all__ = [
     "ACTUATOR_COMMAND",
     "ACTUATOR_STATE",
     "ALL_TOPICS",
+    "ARBITER_PROGRESS",
     "CLOCK",
     "CONTROLLER_STATUS",
     "DISTURBANCE_TRUTH",
@@ -14,7 +15,7 @@ __all__ = [
     "IMU",
     "MAG",
     "PLANT_STATE",
-    "RECORDER_STATUS",
+    "RECORDER_PROGRESS",
     "RELEASE_TRUTH",
     "SENSOR_SYNC",
     "SENSOR_TRUTH",
@@ -38,9 +39,10 @@ ACTUATOR_COMMAND = "/actuator/command"  # balloon_msgs/ActuatorCommand, control 
 CONTROLLER_STATUS = "/controller/status"  # balloon_msgs/ControllerStatus, control rate
 DROP_STATUS = "/drop/status"  # balloon_msgs/DropStatus, control rate
 DROP_RELEASE = "/drop/release"  # balloon_msgs/ReleaseCommand, once
-# balloon_msgs/RecorderStatus, the recorder's progress (4 Hz sim): the lock-stepped plant paces
-# itself with it; not in ALL_TOPICS, not recorded
-RECORDER_STATUS = "/recorder/status"
+# balloon_msgs/Progress of the nodes outside the lock-step loop (every tick of sim time): the
+# lock-stepped plant paces itself with them; not in ALL_TOPICS, not recorded
+RECORDER_PROGRESS = "/recorder/progress"
+ARBITER_PROGRESS = "/arbiter/progress"
 
 ALL_TOPICS = {
     CLOCK: "rosgraph_msgs/msg/Clock",

@@ -2,7 +2,9 @@
 
 Pairs ``/estimator/state`` and ``/controller/status`` of the same tick t_k, evaluates the
 :class:`~balloon_controller.arbiter.Arbiter` and publishes ``/drop/status`` (every tick,
-``arbiter.status_rate_hz``) and, once, ``/drop/release`` (RELIABLE + TRANSIENT_LOCAL).
+``arbiter.status_rate_hz``) and, once, ``/drop/release`` (RELIABLE + TRANSIENT_LOCAL); after
+every tick judged, ``/arbiter/progress`` (balloon_msgs/Progress, whatever the status rate): a
+lock-stepped plant paces itself with it.
 """
 
 from __future__ import annotations
@@ -14,8 +16,8 @@ from rclpy.node import Node
 
 from balloon_common import topics
 from balloon_common.node_util import run_node, sec_to_stamp
-from balloon_common.qos import DECISION_QOS, OUTPUT_QOS
-from balloon_msgs.msg import ControllerStatus, DropStatus, EstimatorState, ReleaseCommand
+from balloon_common.qos import DECISION_QOS, FOLLOWER_QOS, OUTPUT_QOS
+from balloon_msgs.msg import ControllerStatus, DropStatus, EstimatorState, Progress, ReleaseCommand
 
 from .arbiter import Arbiter, WindowPredictor
 from .estimator import Estimate
@@ -87,6 +89,9 @@ class ArbiterNode(Node):
         self.seq = 0
         self.pub_status = self.create_publisher(DropStatus, topics.DROP_STATUS, OUTPUT_QOS)
         self.pub_release = self.create_publisher(ReleaseCommand, topics.DROP_RELEASE, DECISION_QOS)
+        self.pub_progress = self.create_publisher(Progress, topics.ARBITER_PROGRESS, FOLLOWER_QOS)
+        self._progress = Progress()
+        self.received = self.judged = 0
         # TRANSIENT_LOCAL readers: matched late, the arbiter still gets the first ticks
         self.create_subscription(EstimatorState, topics.ESTIMATOR_STATE, self._on_est, OUTPUT_QOS)
         self.create_subscription(
@@ -101,10 +106,12 @@ class ArbiterNode(Node):
         return round((stamp.sec * 1_000_000_000 + stamp.nanosec) / self.dt_ns)
 
     def _on_est(self, m: EstimatorState) -> None:
+        self.received += 1
         self.ests[self._k(m.header.stamp)] = m
         self._try()
 
     def _on_status(self, m: ControllerStatus) -> None:
+        self.received += 1
         self.stats[self._k(m.header.stamp)] = m
         self._try()
 
@@ -126,6 +133,17 @@ class ArbiterNode(Node):
                 r.reason = rel.reason
                 self.pub_release.publish(r)
                 self.get_logger().info(f"RELEASE at {rel.t:.2f} s: {rel.reason}")
+            self.judged += 1
+            self._publish_progress(e.header.stamp)
+
+    def _publish_progress(self, stamp) -> None:
+        """/arbiter/progress: every tick up to ``stamp`` judged (and its release sent)."""
+        p = self._progress
+        p.header.stamp = stamp
+        p.seq = self.judged - 1
+        p.received, p.done = self.received, 2 * self.judged
+        p.backlog = len(self.ests) + len(self.stats)
+        self.pub_progress.publish(p)
 
     def _drop_unpaired(self, k: int) -> None:
         """Forget inputs older than the tick just paired: each topic arrives in order

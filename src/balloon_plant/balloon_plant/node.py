@@ -10,7 +10,7 @@ Modes
   current control tick has arrived; if it does not come within ``command_timeout`` wall
   seconds, name the silent topic and exit with code 3. Nor run more than ``recorder_max_lag``
   / ``arbiter_max_lag`` of sim time ahead of the nodes outside the loop that are in the graph
-  (the recorder's /recorder/status, the arbiter's /drop/status): if the loop outran them,
+  (their /recorder/progress and /arbiter/progress): if the loop outran them,
   their transport queues and reader histories would overflow and lose messages; a follower
   that stays behind for ``command_timeout`` is named and the run exits with code 3 too.
 - real time (``realtime: true``): pace plant steps with the wall clock and hold the latest
@@ -51,9 +51,8 @@ from balloon_msgs.msg import (
     ActuatorCommand,
     ActuatorState,
     DisturbanceTruth,
-    DropStatus,
     PlantState,
-    RecorderStatus,
+    Progress,
     ReleaseCommand,
     ReleaseTruth,
     SensorTruth,
@@ -92,20 +91,20 @@ NODE_PARAMS: dict[str, tuple[float, float, float, str]] = {
     "watchdog_brake_accel": (0.5, 0.01, 10.0, "[m/s^2] real time: watchdog deceleration"),
     # lock-step pacing with the nodes outside the loop (module docstring): the recorder's
     # Fast DDS shared-memory port holds 512 messages of every topic (~24 per tick); the
-    # arbiter's histories hold 200 ticks
+    # arbiter's reader histories hold 200 ticks (10 s)
     "recorder_max_lag": (
         0.25,
         0.0,
         1e4,
-        "[s sim] lock-step: run at most this far ahead of the recorder's /recorder/status when"
+        "[s sim] lock-step: run at most this far ahead of the recorder's /recorder/progress when"
         " it is in the graph (0 = do not pace)",
     ),
     "arbiter_max_lag": (
         2.0,
         0.0,
         1e4,
-        "[s sim] lock-step: run at most this far ahead of the arbiter's /drop/status when it is"
-        " in the graph (0 = do not pace)",
+        "[s sim] lock-step: run at most this far ahead of the arbiter's /arbiter/progress when it"
+        " is in the graph (0 = do not pace)",
     ),
 }
 NODE_FLAGS: dict[str, tuple[bool, str]] = {
@@ -115,12 +114,11 @@ NODE_FLAGS: dict[str, tuple[bool, str]] = {
     "stop_on_release": (False, "end the run at the release instant"),
 }
 _TRUTH_HISTORY = 400  # control ticks kept to judge a late release command (20 s at 20 Hz)
-#: the nodes outside the lock-step loop whose progress the plant paces with (a message type
-#: that starts with a std_msgs/Header stamped with the sim time the node has reached) and the
-#: parameter of how far the plant may run ahead of each
+#: the nodes outside the lock-step loop whose balloon_msgs/Progress the plant paces with, and
+#: the parameter of how far the plant may run ahead of each
 FOLLOWERS = {
-    topics.RECORDER_STATUS: (RecorderStatus, "recorder_max_lag"),
-    topics.DROP_STATUS: (DropStatus, "arbiter_max_lag"),
+    topics.RECORDER_PROGRESS: "recorder_max_lag",
+    topics.ARBITER_PROGRESS: "arbiter_max_lag",
 }
 
 
@@ -243,14 +241,18 @@ class PlantNode(Node):
         self._followers: dict[str, tuple[object, int]] = {}  # topic -> (subscription, lag ns)
         self.progress: dict[str, int] = {}  # follower topic -> newest stamp [ns sim]
         self.paced: dict[str, list[float]] = {}  # follower topic -> [waits, wall s waited]
-        for topic, (msg_type, lag_param) in FOLLOWERS.items():
+        for topic, lag_param in FOLLOWERS.items():
             lag_ns = round(node[lag_param] * 1e9)
             if node["realtime"] or lag_ns == 0:
                 continue
+            if topic == topics.ARBITER_PROGRESS and node["stop_on_release"]:
+                # the run ends at the release: keep the arbiter within a tick, so that it ends
+                # a tick or two after it, not up to arbiter_max_lag later
+                lag_ns = min(lag_ns, round(node["dt_control"] * 1e9))
             self.progress[topic] = -(2**62)
             self.paced[topic] = [0, 0.0]
             sub = self.create_subscription(
-                msg_type, topic, partial(self._on_progress, topic), FOLLOWER_QOS, raw=True
+                Progress, topic, partial(self._on_progress, topic), FOLLOWER_QOS, raw=True
             )
             self._followers[topic] = (sub, lag_ns)
 

@@ -90,6 +90,8 @@ def make_typestore(extra_msg_dirs: tuple[Path, ...] = ()) -> Any:
     for directory in dirs:
         package = directory.parent.name
         for path in sorted(directory.glob("*.msg")):
+            if not path.exists():  # a dangling link: colcon --symlink-install keeps the links
+                continue  # of .msg files removed from the source tree
             types.update(get_types_from_msg(path.read_text(), f"{package}/msg/{path.stem}"))
     store.register(types)
     _TYPESTORE_CACHE[key] = store

@@ -24,8 +24,9 @@
 * ``receive_times.npz`` beside it: per topic with a header, the header stamp and the DDS
   receive time (system clock) of every message, so latencies finer than a /clock step can be
   measured from a sim-time bag (``balloon analyze`` uses it for the control latency).
-* Progress: ``/recorder/status`` (balloon_msgs/RecorderStatus: the newest /clock taken, the
-  messages taken, written and queued) every ``status_period`` of sim time, as /clock advances.
+* Progress: ``/recorder/progress`` (balloon_msgs/Progress: the newest /clock taken, the
+  messages taken, written and queued) every ``progress_period`` of sim time, as /clock
+  advances.
   A lock-stepped plant paces itself with it (its ``recorder_max_lag``), so that the
   recorder's transport queue and reader histories never overflow, whatever the scheduler
   does (docs/architecture.md, "Lock-step protocol").
@@ -65,8 +66,13 @@ LATCHED_TOPICS = (
     topics.CONTROLLER_STATUS,
     topics.DROP_STATUS,
 )
-#: the recorder's own progress (it publishes /recorder/status; recording it would be a loop)
-DEFAULT_EXCLUDE = ["/rosout", "/parameter_events", topics.RECORDER_STATUS]
+#: flow control, not flight data: the recorder's own progress and the arbiter's
+DEFAULT_EXCLUDE = [
+    "/rosout",
+    "/parameter_events",
+    topics.RECORDER_PROGRESS,
+    topics.ARBITER_PROGRESS,
+]
 
 
 def _ros_type(msgtype: str) -> str:
@@ -295,12 +301,12 @@ class Recorder:
         flush = float(declare("flush_period", 1.0, "MCAP chunk flush period [s, wall]"))
         self.depth = int(declare("depth", 1000, "subscription history depth [messages]"))
         self.batch = int(declare("batch", 200, "max messages taken per callback [messages]"))
-        self.status_period = float(
-            declare("status_period", 0.05, "/recorder/status period [s, sim]; 0 = none")
+        self.progress_period = float(
+            declare("progress_period", 0.05, "/recorder/progress period [s, sim]; 0 = none")
         )
-        if not 0.0 <= self.status_period <= 3600.0:
+        if not 0.0 <= self.progress_period <= 3600.0:
             raise ValueError(
-                f"status_period = {self.status_period!r} s out of range: valid [0.0, 3600.0] s"
+                f"progress_period = {self.progress_period!r} s out of range: valid [0.0, 3600.0] s"
             )
         self.output = Path(output or out)
         self.storage = (storage or sto).lower()
@@ -322,16 +328,17 @@ class Recorder:
         self.types: dict[str, str] = {}
         self.last_rx = time.monotonic()
         self._seen: set[str] = set()
-        self._status_pub = None
-        self._status_seq = 0
-        self._status_ns = -(2**62)  # sim stamp of the last /recorder/status
-        if self.status_period > 0.0:
+        self._progress_pub = None
+        self._progress_seq = 0
+        self._progress_ns = -(2**62)  # sim stamp of the last /recorder/progress
+        # (its stamp is the newest /clock: none when /clock is not recorded)
+        if self.progress_period > 0.0 and self._wanted(topics.CLOCK):
             from balloon_common.qos import FOLLOWER_QOS
-            from balloon_msgs.msg import RecorderStatus
+            from balloon_msgs.msg import Progress
 
-            self._status_msg = RecorderStatus()
-            self._status_pub = node.create_publisher(
-                RecorderStatus, topics.RECORDER_STATUS, FOLLOWER_QOS
+            self._progress_msg = Progress()
+            self._progress_pub = node.create_publisher(
+                Progress, topics.RECORDER_PROGRESS, FOLLOWER_QOS
             )
 
         from balloon_common.topics import ALL_TOPICS
@@ -501,24 +508,24 @@ class Recorder:
         # every /clock received before now is in the map: messages up to now can be stamped
         self.sink.clock_horizon = time.time_ns()
         self.last_rx = time.monotonic()
-        if self._status_pub is not None and self.sink.clock_sim:
+        if self._progress_pub is not None and self.sink.clock_sim:
             newest = self.sink.clock_sim[-1]
             # (a /clock of a 20 Hz plant may arrive 1 ns early: round to 1 us)
-            if newest - self._status_ns >= self.status_period * 1e9 - 1000:
-                self._publish_status(newest)
+            if newest - self._progress_ns >= self.progress_period * 1e9 - 1000:
+                self._publish_progress(newest)
 
-    def _publish_status(self, sim_ns: int) -> None:
-        """/recorder/status: taken up to the /clock ``sim_ns`` (every message taken before it)."""
+    def _publish_progress(self, sim_ns: int) -> None:
+        """/recorder/progress: taken up to the /clock ``sim_ns`` (all that came before it)."""
         sink = self.sink
         backlog = len(sink.queue)
         written = sink.written
-        m = self._status_msg
+        m = self._progress_msg
         m.header.stamp.sec, m.header.stamp.nanosec = divmod(sim_ns, 1_000_000_000)
-        m.seq = self._status_seq
-        m.received, m.written, m.backlog = written + backlog, written, backlog
-        self._status_pub.publish(m)
-        self._status_seq += 1
-        self._status_ns = sim_ns
+        m.seq = self._progress_seq
+        m.received, m.done, m.backlog = written + backlog, written, backlog
+        self._progress_pub.publish(m)
+        self._progress_seq += 1
+        self._progress_ns = sim_ns
 
     def close(self) -> dict[str, Any]:
         stats = self.sink.close()

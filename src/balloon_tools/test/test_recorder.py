@@ -131,14 +131,12 @@ class Graph:
         self.extra = pub(String, "/test/extra", best_effort)
         self.types = (Clock, PlantState, ActuatorCommand, EstimatorState, Imu, ReleaseTruth, String)
         self.k = 0
-        # the recorder's progress (/recorder/status)
+        # the recorder's progress (/recorder/progress)
         from balloon_common.qos import FOLLOWER_QOS
-        from balloon_msgs.msg import RecorderStatus
+        from balloon_msgs.msg import Progress
 
         self.statuses: list[Any] = []
-        n.create_subscription(
-            RecorderStatus, "/recorder/status", self.statuses.append, FOLLOWER_QOS
-        )
+        n.create_subscription(Progress, "/recorder/progress", self.statuses.append, FOLLOWER_QOS)
 
     def mark(self) -> dict[str, int]:
         """Matched counts before a recorder starts (``wait_matched`` waits for one more)."""
@@ -264,7 +262,7 @@ def test_round_trip_sigint(graph: Graph, tmp_path: Path) -> None:
     finally:
         _kill(proc)
     assert proc.returncode == 0, out
-    # progress: a /recorder/status when /clock has advanced by 0.05 s (status_period) since the
+    # progress: a /recorder/progress when /clock has advanced by 0.05 s (progress_period) since the
     # last one (the /clock messages of one wake-up give one), stamped with the newest /clock
     # taken, up to the last one but for one period; counts that only grow
     st = graph.statuses
@@ -275,7 +273,7 @@ def test_round_trip_sigint(graph: Graph, tmp_path: Path) -> None:
     assert [m.seq for m in st] == list(range(st[0].seq, st[0].seq + len(st)))
     received = np.array([m.received for m in st])
     assert np.all(np.diff(received) > 0)
-    assert all(m.received == m.written + m.backlog for m in st)
+    assert all(m.received == m.done + m.backlog for m in st)
     # (a tick is 6 messages; the newest status came within 0.05 s = 5 ticks of the end)
     assert 6 * (n - 10) <= received[-1] <= 6 * n + 1, received[-1]
     assert (bag / "metadata.yaml").is_file()
@@ -285,7 +283,7 @@ def test_round_trip_sigint(graph: Graph, tmp_path: Path) -> None:
     assert data.problems == [], data.problems
     for topic in TOPICS:
         assert topic in data, f"{topic} missing"
-    assert "/recorder/status" not in data  # its own progress is not recorded
+    assert "/recorder/progress" not in data  # its own progress is not recorded
     # every message that was published reached the bag, with the right content
     ps = data["/plant/state"]
     seqs = list(ps["seq"].astype(int))
