@@ -118,6 +118,12 @@ def main() -> int:
             f", --composed (chain + arbiter + recorder, {sil_dur} s)",
             ", --composed, all processes",
         ),
+        (
+            "siln",
+            ["--", "--rt-priority", "0"],
+            f" (5 node processes, normal scheduler: --rt-priority 0, {sil_dur} s)",
+            ", normal scheduler, all processes",
+        ),
     )
     for name, extra, rtf_label, cpu_label in sil_layouts:
         js = tmp / f"{name}.json"

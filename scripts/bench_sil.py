@@ -145,6 +145,9 @@ def main() -> int:
         "load_before": load0,
         "load_after": os.getloadavg(),
     }
+    # the plant's waits for the nodes outside the loop (lock-step pacing)
+    m = re.search(r"lock-step pacing: waited for (.*)", plant_log.read_text())
+    res["pacing"] = m.group(1).strip() if m else None
     stats = out / "bag" / "recorder_stats.json"
     if stats.exists():
         counts = json.loads(stats.read_text())["counts"]
@@ -159,6 +162,8 @@ def main() -> int:
         vol, invol = switches[n]
         print(f"  {n:14s} {v:6.3f} / {cpu_main[n]:6.3f}    {vol:6.2f} / {invol:5.2f}")
     print(f"  {'total':14s} {res['cpu_s_per_sim_s_total']:6.3f}  (2 cores: RTF <= 2 / total)")
+    if res["pacing"]:
+        print(f"the plant waited (lock-step pacing) for {res['pacing']}")
     if "messages_per_tick" in res:
         print("messages recorded per 50 ms tick:")
         for k, v in res["messages_per_tick"].items():
