@@ -25,7 +25,7 @@
 #                          flight computer. Default: lock-step 10 where permitted (else 0: the
 #                          run says so), --realtime 0. Lock-step results do not depend on it, the
 #                          speed does: under the normal scheduler every wake-up of another thread
-#                          preempts the chain (20-70 times per tick measured, 2-core machine);
+#                          preempts the chain (10-70 times per tick measured, 2-core machine);
 #                          the recorder and arbiter stay on the normal scheduler, and the plant
 #                          never runs more than 0.25 s (recorder) / 2 s (arbiter) of sim time
 #                          ahead of them (plant parameters recorder_max_lag, arbiter_max_lag)

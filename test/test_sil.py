@@ -66,6 +66,15 @@ def sil_run(tmp_path_factory):
 def test_sil_run_records_every_topic_at_its_rate_without_loss(sil_run):
     out, stdout = sil_run
     assert "report:" in stdout
+    # lock-step default: the chain SCHED_FIFO where permitted, and the run says which
+    assert ("control chain SCHED_FIFO 10" in stdout) != (
+        "control chain on the normal scheduler (SCHED_FIFO not permitted here)" in stdout
+    ), stdout
+    # the plant paced itself with the recorder and the arbiter (it says how often it waited)
+    assert re.search(
+        r"lock-step pacing: waited for /recorder/progress \d+ times .*/arbiter/progress \d+ times",
+        (out / "logs" / "plant.log").read_text(),
+    )
     for f in ("bag/metadata.yaml", "metrics.json", "report/report.html", "params/plant.yaml"):
         assert (out / f).is_file(), f
     for node in ("plant", "controller", "arbiter", "sensors", "recorder"):
@@ -116,14 +125,19 @@ def test_sil_commands_equal_in_process_run(sil_run, tmp_path):
 def test_separate_sensor_processes_fly_the_same_commands(tmp_path):
     """``--separate-sensors`` (star tracker, encoder and IMU as three processes, three syncs per
     tick) flies exactly the commands of the default single sensors node and of the in-process
-    run: the layout of the sensor processes is not part of the result."""
+    run: the layout of the sensor processes is not part of the result. Flown on the normal
+    scheduler (``--rt-priority 0``; the default run is SCHED_FIFO where permitted): neither is
+    the scheduling."""
     from balloon_tools.runner import run
 
     duration = 8.0
     out = tmp_path / "separate"
-    _sil(
-        out, "--duration", str(duration), "--seed", str(SEED), "--separate-sensors", "--no-analysis"
+    stdout = _sil(
+        out,
+        *("--duration", str(duration), "--seed", str(SEED)),
+        *("--separate-sensors", "--no-analysis", "--rt-priority", "0"),
     )
+    assert "SCHED_FIFO" not in stdout and "normal scheduler" not in stdout, stdout
     for node in ("star_tracker", "encoder", "imu"):
         assert "READY" in (out / "logs" / f"{node}.log").read_text(), node
     assert not (out / "logs" / "sensors.log").exists()
