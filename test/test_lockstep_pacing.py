@@ -2,12 +2,13 @@
 
 This test node plays the controller (it answers every /plant/actuator_state t_k with the
 /actuator/command t_k the plant waits for) and a slow arbiter: its /arbiter/progress advances by
-one control tick every 20 ms of wall time, while the plant alone could fly a tick in ~1 ms. The
+one control tick every 40 ms of wall time, while the plant alone could fly a tick in ~1 ms. The
 plant must then never be more than ``arbiter_max_lag`` of sim time ahead of the newest
 /arbiter/progress it could have received (else, in a SIL run, the arbiter's and recorder's queues
 would overflow and lose messages: docs/architecture.md, "Lock-step protocol"), and must use the
-lag it is given (not wait for each status). A follower that stops advancing is named, and the
-plant exits 3, as it does for a silent controller.
+lag it is given (not wait for each status), and it must not end the run before the follower
+has reached its last tick. A follower that stops advancing is named, and the plant exits 3, as it
+does for a silent controller.
 """
 
 import re
@@ -25,6 +26,8 @@ from balloon_msgs.msg import ActuatorCommand, ActuatorState, Progress
 PLANT = ROOT / "install/balloon_plant/lib/balloon_plant/plant_node"
 DT = 0.05  # control period [s]
 LAG = 0.5  # arbiter_max_lag given to the plant [s sim]
+STEP_WALL = 0.04  # the slow follower advances a tick per this [s wall] (10 ticks of lag: 0.4 s,
+# more than the plant's 0.3 s drain at the end of a run)
 
 
 def _sec(stamp) -> float:
@@ -43,9 +46,10 @@ class _LoopAndFollower:
         self.node.create_subscription(ActuatorState, topics.ACTUATOR_STATE, self._on_act, DATA_QOS)
         self.ticks: list[tuple[float, float]] = []  # (wall, stamp) of each actuator state
         self.published: list[tuple[float, float]] = []  # (wall, stamp) of each status
+        self.published_at: dict[float, float] = {}
         self.next_status = 0.0
         self.stop_at = stop_at
-        self.node.create_timer(0.02, self._on_timer)
+        self.node.create_timer(STEP_WALL, self._on_timer)
 
     def _on_act(self, msg: ActuatorState) -> None:
         self.ticks.append((time.monotonic(), _sec(msg.header.stamp)))
@@ -55,7 +59,7 @@ class _LoopAndFollower:
         self.cmd.publish(out)
 
     def _on_timer(self) -> None:
-        # one tick further per 20 ms wall, never past the newest tick seen, never past stop_at
+        # one tick further per STEP_WALL, never past the newest tick seen, never past stop_at
         if not self.ticks or self.next_status > self.ticks[-1][1] + 1e-9:
             return
         if self.stop_at is not None and self.next_status > self.stop_at + 1e-9:
@@ -67,6 +71,7 @@ class _LoopAndFollower:
         self.status.publish(m)
         # the plant may read it from now on (stamp the record after the publish returns)
         self.published.append((time.monotonic(), sec))
+        self.published_at[sec] = time.time()  # the clock of the plant's log lines
         self.next_status += DT
 
     def close(self) -> None:
@@ -122,6 +127,11 @@ def test_plant_runs_at_most_the_allowed_lag_ahead_of_a_slow_follower(
     while plant.poll() is None and time.monotonic() < deadline:
         sim.ex.spin_once(timeout_sec=0.005)
     assert plant.poll() == 0, log.read_text()
+    # at the end the plant waits until the follower has reached the last tick, 2.5 s, before
+    # it says DONE (its log lines carry the system time)
+    done = re.search(r"\[(\d+\.\d+)\] \[plant\]: DONE", log.read_text())
+    last = [w for s, w in sim.published_at.items() if s >= 2.5 - 1e-9]
+    assert done and last and last[0] < float(done.group(1)), (done, sim.published[-3:])
     text = log.read_text()
     n_ticks = round(2.5 / DT)
     assert len(sim.ticks) == n_ticks + 1, (len(sim.ticks), text)
@@ -139,9 +149,9 @@ def test_plant_runs_at_most_the_allowed_lag_ahead_of_a_slow_follower(
     assert max(ahead) >= LAG - 1e-9, max(ahead)
     m = re.search(r"waited for .*?/arbiter/progress (\d+) times", text)
     assert m and int(m.group(1)) > 10, text
-    # slow follower: 1 tick per 20 ms wall -> the 50 ticks took at least ~0.8 s
+    # slow follower: 1 tick per STEP_WALL -> the 50 ticks took at least ~40 of them
     flight = sim.ticks[-1][0] - sim.ticks[0][0]
-    assert flight > (n_ticks - LAG / DT) * 0.02 * 0.8, flight
+    assert flight > (n_ticks - LAG / DT) * STEP_WALL * 0.8, flight
 
 
 def test_a_follower_that_stops_is_named_and_the_plant_exits_3(procs, ros_env, tmp_path, loop):

@@ -276,13 +276,13 @@ class PlantNode(Node):
         if stamp > self.progress[topic]:
             self.progress[topic] = stamp
 
-    def pace(self, executor) -> str | None:
+    def pace(self, executor, final: bool = False) -> str | None:
         """Lock-step: before stepping past the current tick t_k, wait until every follower in
-        the graph has reached t_k less its allowed lag; None, or the error when one stays
-        behind for ``command_timeout`` wall seconds."""
+        the graph has reached t_k less its allowed lag (``final``: t_k itself, the run's last
+        tick); None, or the error when one stays behind for ``command_timeout`` wall seconds."""
         t_ns = self.step * self.dt_ns
         for topic, (sub, lag_ns) in self._followers.items():
-            need = t_ns - lag_ns
+            need = t_ns if final else t_ns - lag_ns
             if need <= 0 or self.progress[topic] >= need or sub.get_publisher_count() == 0:
                 continue  # far enough, or no such node in the graph
             t0 = time.monotonic()
@@ -706,6 +706,12 @@ def _run(node: PlantNode, executor) -> int:
         node.publish_step()
     if idle_gc is not None:
         idle_gc.close()
+    if not node.cfg["realtime"] and node.step % node.steps_per_tick == 0:
+        # the followers judge / take the run's last tick before the plant ends it
+        error = node.pace(executor, final=True)
+        if error:
+            log.error(error)
+            return 3
     # drain: let a release decided on the last ticks reach us
     end = time.monotonic() + 0.3
     while time.monotonic() < end:
