@@ -253,6 +253,8 @@ for n in sensors star_tracker encoder imu controller arbiter; do
 done
 stop_node recorder INT 30 || { echo "sil.sh: recorder did not close the bag cleanly" >&2; rc=1; }
 echo "sil.sh: flight finished in $((SECONDS - t_start)) s wall: $(grep -ho 'DONE:.*' "$OUT/logs/plant.log" | tail -n 1)"
+paced="$(grep -ho 'lock-step pacing: .*' "$OUT/logs/plant.log" | tail -n 1)"
+[ -z "$paced" ] || echo "sil.sh: $paced"
 
 if [ "$ANALYSIS" = 1 ]; then
   if balloon analyze "$OUT/bag" --out "$OUT/report" --json > "$OUT/metrics.json" 2> "$OUT/logs/analysis.log"; then
