@@ -38,6 +38,12 @@
 # metrics.json and report/report.html. Exits 0 only when every node ran and stopped cleanly and
 # the analysis succeeded. Ctrl-C stops every child and still leaves a readable bag.
 set -uo pipefail
+# Started in the background by a non-interactive shell (`scripts/sil.sh ... &` in a script),
+# bash inherits SIGINT ignored and cannot trap it, nor would the nodes see it: start again with
+# the default disposition, so that SIGINT still stops the run cleanly (GNU env >= 8.31).
+if [ -z "${SIL_SH_SIGNALS:-}" ] && [ -n "$(trap -p INT TERM)" ] && env --default-signal=INT true 2>/dev/null; then
+  SIL_SH_SIGNALS=reset exec env --default-signal=INT,TERM bash "${BASH_SOURCE[0]}" "$@"
+fi
 
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 usage() { awk 'NR > 1 && /^#/ { sub(/^# ?/, ""); print; next } NR > 1 { exit }' "${BASH_SOURCE[0]}"; }

@@ -245,17 +245,31 @@ def test_stop_on_release_ends_the_flight_at_the_release(tmp_path):
     assert done and m["release_time_s"] <= float(done.group(1)) <= m["release_time_s"] + 0.2 + 1e-9
 
 
-@pytest.mark.parametrize("layout", [[], ["--composed"]], ids=["processes", "composed"])
+@pytest.mark.parametrize(
+    "layout", [[], ["--composed"], ["background"]], ids=["processes", "composed", "background"]
+)
 def test_sigint_mid_run_stops_everything_and_leaves_a_readable_bag(tmp_path, layout):
+    """SIGINT mid-flight stops every node in order, leaves no orphan and a readable bag, and
+    sil.sh exits 130. ``background``: sil.sh started with ``&`` by a non-interactive shell (as a
+    user's script would), which makes it inherit SIGINT ignored; the SIGINT then goes to sil.sh
+    alone."""
     out = tmp_path / "interrupted"
+    args = [str(SIL), "--duration", "300", "--seed", "2", "--out", str(out), "--no-analysis"]
+    background = layout == ["background"]
+    if background:
+        # the wrapper shell reports sil.sh's pid and returns its exit status
+        args = ["bash", "-c", '"$@" & echo "SIL $!"; wait $!', "wrapper", *args]
+    else:
+        args += layout
     proc = subprocess.Popen(
-        [str(SIL), "--duration", "300", "--seed", "2", "--out", str(out), "--no-analysis", *layout],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-        start_new_session=True,
+        args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True
     )
     try:
+        target = proc.pid
+        if background:
+            first = proc.stdout.readline()
+            assert first.startswith("SIL "), first
+            target = int(first.split()[1])
         deadline = time.monotonic() + 240
         while time.monotonic() < deadline:
             log = out / "logs" / "plant.log"
@@ -267,7 +281,10 @@ def test_sigint_mid_run_stops_everything_and_leaves_a_readable_bag(tmp_path, lay
         time.sleep(3.0)  # mid-flight
         children = _children_of(proc.pid)
         assert children, "sil.sh has node processes"
-        os.killpg(proc.pid, signal.SIGINT)
+        if background:
+            os.kill(target, signal.SIGINT)
+        else:
+            os.killpg(proc.pid, signal.SIGINT)
         text, _ = proc.communicate(timeout=120)
         assert proc.returncode == 130, text
         assert "stopping every node" in text
