@@ -7,7 +7,7 @@ Runs, one after the other (never in parallel: they would measure each other):
 |---|---|
 | in-process plant speed, nonlinear / linear | scripts/bench_plant.py (300 s paper scenario) |
 | in-process closed loop (runner) | balloon simulate --scenario nominal --duration 300 |
-| SIL lock-step real-time factor, CPU s / sim s | scripts/bench_sil.py [-- --composed | -- --rt-priority 0] |
+| SIL lock-step speed, CPU s / sim s | scripts/bench_sil.py [-- --composed or --rt-priority 0] |
 | control tick p50 / p99 | scripts/bench_controller.py |
 | machine's floor: thread stalls, 100 Hz loop wake-up lateness | scripts/bench_platform.py |
 | latency p50 / p99, real time | scripts/bench_latency.py [--rt-priority 20] [--composed] |
