@@ -45,8 +45,8 @@ class _LoopAndFollower:
         self.status = self.node.create_publisher(Progress, topics.ARBITER_PROGRESS, FOLLOWER_QOS)
         self.node.create_subscription(ActuatorState, topics.ACTUATOR_STATE, self._on_act, DATA_QOS)
         self.ticks: list[tuple[float, float]] = []  # (wall, stamp) of each actuator state
-        self.published: list[tuple[float, float]] = []  # (wall, stamp) of each status
-        self.published_at: dict[float, float] = {}
+        # (monotonic wall, stamp, system time: the clock of the plant's log lines) of each
+        self.published: list[tuple[float, float, float]] = []
         self.next_status = 0.0
         self.stop_at = stop_at
         self.node.create_timer(STEP_WALL, self._on_timer)
@@ -70,8 +70,7 @@ class _LoopAndFollower:
         m.header.stamp.nanosec = round((sec - int(sec)) * 1e9)
         self.status.publish(m)
         # the plant may read it from now on (stamp the record after the publish returns)
-        self.published.append((time.monotonic(), sec))
-        self.published_at[sec] = time.time()  # the clock of the plant's log lines
+        self.published.append((time.monotonic(), sec, time.time()))
         self.next_status += DT
 
     def close(self) -> None:
@@ -117,20 +116,25 @@ def _plant(procs, ros_env, log, duration, command_timeout):
     )
 
 
+def _fly(sim: _LoopAndFollower, plant, timeout: float = 90.0) -> int | None:
+    """Serve the plant (commands, follower progress) until it exits; its exit code."""
+    deadline = time.monotonic() + timeout
+    while plant.poll() is None and time.monotonic() < deadline:
+        sim.ex.spin_once(timeout_sec=0.005)
+    return plant.poll()
+
+
 def test_plant_runs_at_most_the_allowed_lag_ahead_of_a_slow_follower(
     procs, ros_env, tmp_path, loop
 ):
     sim = loop()
     log = tmp_path / "plant.log"
     plant = _plant(procs, ros_env, log, duration=2.5, command_timeout=10.0)
-    deadline = time.monotonic() + 90.0
-    while plant.poll() is None and time.monotonic() < deadline:
-        sim.ex.spin_once(timeout_sec=0.005)
-    assert plant.poll() == 0, log.read_text()
+    assert _fly(sim, plant) == 0, log.read_text()
     # at the end the plant waits until the follower has reached the last tick, 2.5 s, before
     # it says DONE (its log lines carry the system time)
     done = re.search(r"\[(\d+\.\d+)\] \[plant\]: DONE", log.read_text())
-    last = [w for s, w in sim.published_at.items() if s >= 2.5 - 1e-9]
+    last = [w for _, s, w in sim.published if s >= 2.5 - 1e-9]
     assert done and last and last[0] < float(done.group(1)), (done, sim.published[-3:])
     text = log.read_text()
     n_ticks = round(2.5 / DT)
@@ -139,7 +143,7 @@ def test_plant_runs_at_most_the_allowed_lag_ahead_of_a_slow_follower(
     # only once a status >= t_k - LAG existed
     ahead = []
     for wall, stamp in sim.ticks:
-        seen = [s for w, s in sim.published if w <= wall]
+        seen = [s for w, s, _ in sim.published if w <= wall]
         newest = seen[-1] if seen else float("-inf")
         if stamp - DT - LAG > 1e-9:
             assert newest >= stamp - DT - LAG - 1e-9, (stamp, newest)
@@ -158,10 +162,7 @@ def test_a_follower_that_stops_is_named_and_the_plant_exits_3(procs, ros_env, tm
     sim = loop(stop_at=1.0)
     log = tmp_path / "plant.log"
     plant = _plant(procs, ros_env, log, duration=10.0, command_timeout=1.5)
-    deadline = time.monotonic() + 90.0
-    while plant.poll() is None and time.monotonic() < deadline:
-        sim.ex.spin_once(timeout_sec=0.005)
-    assert plant.poll() == 3, log.read_text()
+    assert _fly(sim, plant) == 3, log.read_text()
     text = log.read_text()
     assert "/arbiter/progress has not reached t = 1.050 s within 1.5 s (it is at 1.000 s)" in text
     # it stopped at the first tick past the allowed lag: t = 1.0 + LAG + one tick at most

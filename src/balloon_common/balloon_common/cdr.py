@@ -32,7 +32,16 @@ import struct
 from collections.abc import Callable, Sequence
 from typing import Any
 
-__all__ = ["CdrWriter", "WriterCache", "checked_writer"]
+__all__ = ["CdrWriter", "WriterCache", "checked_writer", "header_stamp_ns"]
+
+
+def header_stamp_ns(data: bytes) -> int:
+    """The leading time stamp [ns] of a CDR message that starts with one (a std_msgs/Header, a
+    rosgraph_msgs/Clock): after the 4-byte encapsulation, int32 sec and uint32 nanosec in the
+    byte order the encapsulation names. The caller checks ``len(data) >= 12``."""
+    sec, nanosec = struct.unpack_from("<iI" if data[1] == 1 else ">iI", data, 4)
+    return sec * 1_000_000_000 + nanosec
+
 
 # rosidl basic type -> (struct code, size)
 _BASIC = {

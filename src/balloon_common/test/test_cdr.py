@@ -10,7 +10,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Imu, MagneticField
 
 import balloon_msgs.msg as msgs
-from balloon_common.cdr import CdrWriter, checked_writer
+from balloon_common.cdr import CdrWriter, checked_writer, header_stamp_ns
 
 
 def _templates():
@@ -167,3 +167,15 @@ def test_writer_cache_builds_one_writer_per_shape_and_stays_bounded():
     for i in range(WriterCache.LIMIT + 5):
         cache.get((f"stale {i} s",))
     assert len(cache._w) <= WriterCache.LIMIT
+
+
+def test_header_stamp_ns_reads_the_leading_stamp_in_either_byte_order():
+    """The stamp of a Header-first message and of a Clock, from rclpy's CDR (little endian), and
+    from a big-endian encapsulation of the same fields."""
+    m = msgs.ActuatorState()
+    m.header.stamp = Time(sec=123, nanosec=456_789_000)
+    assert header_stamp_ns(serialize_message(m)) == 123_456_789_000
+    c = Clock(clock=Time(sec=-2, nanosec=5))
+    assert header_stamp_ns(serialize_message(c)) == -2 * 1_000_000_000 + 5
+    big = bytes([0, 0, 0, 0]) + (7).to_bytes(4, "big") + (9).to_bytes(4, "big")
+    assert header_stamp_ns(big) == 7_000_000_009

@@ -21,7 +21,6 @@ Modes
 from __future__ import annotations
 
 import math
-import struct
 import sys
 import time
 from array import array
@@ -36,7 +35,7 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 
 from balloon_common import topics
-from balloon_common.cdr import WriterCache, checked_writer
+from balloon_common.cdr import WriterCache, checked_writer, header_stamp_ns
 from balloon_common.node_util import (
     IdleGc,
     LeanExecutor,
@@ -120,13 +119,6 @@ FOLLOWERS = {
     topics.RECORDER_PROGRESS: "recorder_max_lag",
     topics.ARBITER_PROGRESS: "arbiter_max_lag",
 }
-
-
-def header_stamp_ns(data: bytes) -> int:
-    """The header stamp [ns] of a CDR message that starts with a std_msgs/Header (after the
-    4-byte encapsulation: int32 sec, uint32 nanosec, in the byte order it names)."""
-    sec, nanosec = struct.unpack_from("<iI" if data[1] == 1 else ">iI", data, 4)
-    return sec * 1_000_000_000 + nanosec
 
 
 def _vec(v) -> Vector3:

@@ -44,7 +44,6 @@ import bisect
 import collections
 import json
 import signal
-import struct
 import sys
 import threading
 import time
@@ -53,6 +52,7 @@ from pathlib import Path
 from typing import Any
 
 from balloon_common import topics
+from balloon_common.cdr import header_stamp_ns
 
 __all__ = ["Recorder", "main"]
 
@@ -179,8 +179,7 @@ class _BagSink:
             if log is None:
                 log = self.recv_log[topic] = self._new_log(conn.msgtype)
             if log and len(data) >= 12:
-                sec, nsec = struct.unpack_from("<iI" if data[1] == 1 else ">iI", data, 4)
-                log[0].append(sec * 1_000_000_000 + nsec)
+                log[0].append(header_stamp_ns(data))
                 log[1].append(recv_ns)
             self.counts[topic] += 1
             self.bytes += len(data)
@@ -488,10 +487,7 @@ class Recorder:
     def _clock_one(self, data: bytes, recv: int) -> None:
         # rosgraph_msgs/Clock CDR: 4-byte encapsulation header, int32 sec, uint32 nanosec
         if len(data) >= 12:
-            order = "little" if data[1] == 1 else "big"
-            sec = int.from_bytes(data[4:8], order, signed=True)
-            nsec = int.from_bytes(data[8:12], order)
-            self.sink.put_clock(recv, sec * 1_000_000_000 + nsec)
+            self.sink.put_clock(recv, header_stamp_ns(data))
         self.sink.put("/clock", data, recv)
 
     def _on_clock(self, topic: str, data: bytes, info: dict[str, Any]) -> None:
