@@ -97,6 +97,7 @@ command -v balloon >/dev/null || die "'balloon' is not on PATH: run scripts/setu
 scen_tag="$(basename "${SCENARIO%.yaml}")"
 OUT="${OUT:-runs/${scen_tag}-s${SEED}-$(date -u +%Y%m%dT%H%M%SZ)}"
 [ -e "$OUT/bag" ] && die "$OUT/bag already exists: refusing to overwrite a recorded flight (choose another --out)"
+rm -rf "$OUT/ledger"
 mkdir -p "$OUT/logs" "$OUT/params" || die "cannot create $OUT"
 OUT="$(cd "$OUT" && pwd)"
 
@@ -112,6 +113,7 @@ fi
 export ROS_DOMAIN_ID="$DOMAIN"
 export ROS_LOG_DIR="$OUT/logs/ros"
 export PYTHONUNBUFFERED=1
+export BALLOON_LEDGER_DIR="$OUT/ledger"  # what each node sent, for `balloon loss`
 
 # --- per-node parameter files from the scenario -------------------------------------------------
 cfg=(balloon sil-config --scenario "$SCENARIO" --seed "$SEED" --out "$OUT/params")
@@ -261,6 +263,13 @@ stop_node recorder INT 30 || { echo "sil.sh: recorder did not close the bag clea
 echo "sil.sh: flight finished in $((SECONDS - t_start)) s wall: $(grep -ho 'DONE:.*' "$OUT/logs/plant.log" | tail -n 1)"
 paced="$(grep -ho 'lock-step pacing: .*' "$OUT/logs/plant.log" | tail -n 1)"
 [ -z "$paced" ] || echo "sil.sh: $paced"
+# every message a node sent must be in the bag (balloon_tools.loss)
+if [ -f "$OUT/bag/metadata.yaml" ]; then
+  loss_rc=0
+  balloon loss "$OUT" > "$OUT/logs/loss.log" 2>&1 || loss_rc=$?
+  sed 's/^balloon loss: /sil.sh: /' "$OUT/logs/loss.log"
+  [ "$loss_rc" = 0 ] || { echo "sil.sh: the bag does not hold every message sent (above; $OUT/logs/loss.log)" >&2; rc=1; }
+fi
 
 if [ "$ANALYSIS" = 1 ]; then
   if balloon analyze "$OUT/bag" --out "$OUT/report" --json > "$OUT/metrics.json" 2> "$OUT/logs/analysis.log"; then

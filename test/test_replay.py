@@ -94,6 +94,9 @@ def test_replay_reproduces_the_commands_exactly(flight, tmp_path):
     assert json.loads((out / "replay.json").read_text())["identical"]
     # the replay's own bag: the inputs as recorded, the outputs as published
     assert report["replay_bag_complete"], report["warnings"]
+    assert report["bag_accounting"]["complete"], report["bag_problems"]
+    for topic, entry in report["bag_accounting"]["topics"].items():
+        assert entry["recorded"] == entry["sent"], (topic, entry)
     rep = read_bag(out / "bag")
     orig = read_bag(flight / "bag")
     for topic in ("/sensors/imu", "/sensors/sync", "/plant/actuator_state", "/actuator/command"):
@@ -103,6 +106,96 @@ def test_replay_reproduces_the_commands_exactly(flight, tmp_path):
         assert "READY" in (out / "logs" / f"{node}.log").read_text(), node
         assert report["node_exit_codes"][node] == 0, node
     assert not _procs_with(str(out)), "a node of the replay outlived it"
+
+
+def _bag_counts(bag):
+    from balloon_tools.loss import bag_counts
+
+    return bag_counts(bag)
+
+
+def _unpaced_copy(flight, dst):
+    """The flight with the plant's follower lags 0: the replay's player then does not pace."""
+    import shutil
+
+    import yaml
+
+    shutil.copytree(flight / "bag", dst / "bag")
+    shutil.copytree(flight / "params", dst / "params")
+    path = dst / "params" / "plant.yaml"
+    doc = yaml.safe_load(path.read_text())
+    doc["/**"]["ros__parameters"].update(recorder_max_lag=0.0, arbiter_max_lag=0.0)
+    path.write_text(yaml.safe_dump(doc))
+    return dst
+
+
+@pytest.mark.parametrize("paced", [True, False], ids=["paced", "unpaced"])
+def test_a_stalled_recorder_loses_nothing_when_the_player_paces_itself(flight, tmp_path, paced):
+    """The recorder is stopped (SIGSTOP) for 2 s as playback runs. Without flow control the
+    player runs on, the writers' KEEP_LAST histories overwrite what the recorder has not taken,
+    and the bag loses most of the flight: the replay must say so, per topic, and exit 1. With
+    the player pacing itself on /recorder/progress, every message played and published is in
+    the bag."""
+    src = flight if paced else _unpaced_copy(flight, tmp_path / "unpaced")
+    out = tmp_path / "rep"
+    proc = subprocess.Popen(
+        [str(REPLAY), str(src / "bag"), "--out", str(out)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        env=dict(os.environ),
+    )
+    lines = []
+    try:
+        for line in proc.stdout:
+            lines.append(line)
+            if "playing" in line:
+                break
+        recorder = subprocess.run(
+            ["pgrep", "-f", f"recorder_node -o {out / 'bag'}"], capture_output=True, text=True
+        ).stdout.split()
+        assert recorder, "".join(lines)
+        time.sleep(0.2)
+        os.kill(int(recorder[0]), signal.SIGSTOP)
+        time.sleep(2.0)
+        os.kill(int(recorder[0]), signal.SIGCONT)
+        lines += proc.stdout.readlines()
+        rc = proc.wait(timeout=300)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    text = "".join(lines)
+    report = json.loads((out / "replay.json").read_text())
+    assert report["identical"], text  # the capture of the player is complete either way
+    acc = report["bag_accounting"]
+    rep = _bag_counts(out / "bag")
+    for topic, entry in acc["topics"].items():
+        assert entry["recorded"] == rep.get(topic, 0), topic
+    if not paced:
+        assert rc == 1, text
+        imu = acc["topics"]["/sensors/imu"]
+        assert imu["lost"] > 200, imu  # more than the writer's history holds
+        assert f"/sensors/imu: {imu['lost']} of 1501 messages sent are not in the bag" in text
+        assert not report["replay_bag_complete"]
+        return
+    assert rc == 0, text
+    assert "waited for /recorder/progress" in text, text
+    assert report["replay_bag_complete"] and acc["lost"] == acc["extra"] == 0, acc
+    orig = _bag_counts(flight / "bag")
+    for topic in (
+        "/clock",
+        "/sensors/imu",
+        "/sensors/mag",
+        "/sensors/encoder",
+        "/sensors/star_tracker",
+        "/sensors/sync",
+        "/plant/actuator_state",
+        "/actuator/command",
+        "/estimator/state",
+        "/controller/status",
+        "/drop/status",
+    ):
+        assert rep[topic] == orig[topic] == acc["topics"][topic]["sent"], topic
 
 
 def test_replay_with_a_changed_parameter_diverges_at_the_first_clipped_tick(flight, tmp_path):

@@ -22,6 +22,8 @@ from rclpy.subscription import Subscription
 from rclpy.type_support import check_for_type_support
 from rclpy.utilities import timeout_sec_to_nsec
 
+from balloon_common.ledger import CountedPublisher, write_ledger
+
 __all__ = [
     "IdleGc",
     "LeanExecutor",
@@ -249,7 +251,11 @@ class LeanExecutor(Executor):
         check_for_type_support(msg_type)
         serialize = _rclpy.rclpy_serialize
 
+        counted = isinstance(pub, CountedPublisher)  # this path bypasses its publish()
+
         def publish(msg: Any) -> None:
+            if counted:
+                pub.sent += 1
             if isinstance(msg, bytes):
                 data = msg
             elif isinstance(msg, msg_type):
@@ -573,6 +579,8 @@ def run_node(
         code = 2
     finally:
         nodes = [] if built is None else built if isinstance(built, list) else [built]
+        if nodes:
+            write_ledger(nodes, nodes[0].get_name() if len(nodes) == 1 else prog)
         if profiler is not None:
             profiler.disable()
             _dump_profile(profiler, nodes[0].get_name() if len(nodes) == 1 else prog)

@@ -12,9 +12,9 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from rclpy.node import Node
 
 from balloon_common import topics
+from balloon_common.ledger import CountingNode
 from balloon_common.node_util import run_node, sec_to_stamp
 from balloon_common.qos import DECISION_QOS, FOLLOWER_QOS, OUTPUT_QOS
 from balloon_msgs.msg import ControllerStatus, DropStatus, EstimatorState, Progress, ReleaseCommand
@@ -67,7 +67,7 @@ def estimate_from_msg(
     )
 
 
-class ArbiterNode(Node):
+class ArbiterNode(CountingNode):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("arbiter_node", **kwargs)
         cfg, own = declare_fsw_parameters(

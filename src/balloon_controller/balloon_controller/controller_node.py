@@ -30,12 +30,12 @@ from typing import Any
 
 import numpy as np
 from rclpy.clock import Clock, ClockType
-from rclpy.node import Node
 from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import Imu
 
 from balloon_common import topics
 from balloon_common.cdr import WriterCache
+from balloon_common.ledger import CountingNode
 from balloon_common.node_util import run_node, sec_nsec, sec_to_stamp
 from balloon_common.qos import DATA_QOS, OUTPUT_QOS
 from balloon_msgs.msg import (
@@ -166,7 +166,7 @@ def imu_gyro_fields(m: Imu) -> tuple[int, int, tuple, tuple]:
     return m.header.stamp.sec, m.header.stamp.nanosec, (w.x, w.y, w.z), cov
 
 
-class ControllerNode(Node):
+class ControllerNode(CountingNode):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("controller_node", **kwargs)
         cfg, own = declare_fsw_parameters(

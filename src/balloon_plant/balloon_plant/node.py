@@ -25,7 +25,6 @@ import sys
 import time
 from array import array
 from collections import OrderedDict
-from functools import partial
 
 import numpy as np
 from builtin_interfaces.msg import Time
@@ -35,7 +34,8 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 
 from balloon_common import topics
-from balloon_common.cdr import WriterCache, checked_writer, header_stamp_ns
+from balloon_common.cdr import WriterCache, checked_writer
+from balloon_common.ledger import CountingNode
 from balloon_common.node_util import (
     IdleGc,
     LeanExecutor,
@@ -45,13 +45,13 @@ from balloon_common.node_util import (
     sec_nsec,
     sec_to_stamp,
 )
-from balloon_common.qos import CLOCK_QOS, DATA_QOS, DECISION_QOS, FOLLOWER_QOS
+from balloon_common.pacing import FollowerPacer
+from balloon_common.qos import CLOCK_QOS, DATA_QOS, DECISION_QOS
 from balloon_msgs.msg import (
     ActuatorCommand,
     ActuatorState,
     DisturbanceTruth,
     PlantState,
-    Progress,
     ReleaseCommand,
     ReleaseTruth,
     SensorTruth,
@@ -149,7 +149,7 @@ def _sensor_truth_template(n: int) -> SensorTruth:
     return st
 
 
-class PlantNode(Node):
+class PlantNode(CountingNode):
     """Plant simulator node (see module docstring)."""
 
     def __init__(self, **kwargs) -> None:
@@ -230,23 +230,15 @@ class PlantNode(Node):
             ReleaseCommand, topics.DROP_RELEASE, self._on_release, DECISION_QOS
         )
         # lock-step pacing with the nodes outside the loop (see the module docstring)
-        self._followers: dict[str, tuple[object, int]] = {}  # topic -> (subscription, lag ns)
-        self.progress: dict[str, int] = {}  # follower topic -> newest stamp [ns sim]
-        self.paced: dict[str, list[float]] = {}  # follower topic -> [waits, wall s waited]
+        lags: dict[str, int] = {}
         for topic, lag_param in FOLLOWERS.items():
-            lag_ns = round(node[lag_param] * 1e9)
-            if node["realtime"] or lag_ns == 0:
-                continue
+            lag_ns = 0 if node["realtime"] else round(node[lag_param] * 1e9)
             if topic == topics.ARBITER_PROGRESS and node["stop_on_release"]:
                 # the run ends at the release: keep the arbiter within a tick, so that it ends
                 # a tick or two after it, not up to arbiter_max_lag later
                 lag_ns = min(lag_ns, round(node["dt_control"] * 1e9))
-            self.progress[topic] = -(2**62)
-            self.paced[topic] = [0, 0.0]
-            sub = self.create_subscription(
-                Progress, topic, partial(self._on_progress, topic), FOLLOWER_QOS, raw=True
-            )
-            self._followers[topic] = (sub, lag_ns)
+            lags[topic] = lag_ns
+        self.pacer = FollowerPacer(self, lags)
 
     # -- callbacks ---------------------------------------------------------------------------
     def _stamp_step(self, stamp) -> int:
@@ -263,38 +255,12 @@ class PlantNode(Node):
             self.u = u
             self.watchdog.command(k * self.params.dt_plant)
 
-    def _on_progress(self, topic: str, data: bytes) -> None:
-        stamp = header_stamp_ns(data)
-        if stamp > self.progress[topic]:
-            self.progress[topic] = stamp
-
     def pace(self, executor, final: bool = False) -> str | None:
-        """Lock-step: before stepping past the current tick t_k, wait until every follower in
-        the graph has reached t_k less its allowed lag (``final``: t_k itself, the run's last
-        tick); None, or the error when one stays behind for ``command_timeout`` wall seconds."""
-        t_ns = self.step * self.dt_ns
-        for topic, (sub, lag_ns) in self._followers.items():
-            need = t_ns if final else t_ns - lag_ns
-            if need <= 0 or self.progress[topic] >= need or sub.get_publisher_count() == 0:
-                continue  # far enough, or no such node in the graph
-            t0 = time.monotonic()
-            deadline = t0 + self.cfg["command_timeout"]
-            while self.progress[topic] < need:
-                executor.spin_once(timeout_sec=0.05)
-                if sub.get_publisher_count() == 0:
-                    break  # the follower left the graph
-                if time.monotonic() > deadline:
-                    have = self.progress[topic] / 1e9
-                    return (
-                        f"lock-step: {topic} has not reached t = {need / 1e9:.3f} s within "
-                        f"{self.cfg['command_timeout']} s (it is at "
-                        f"{have if have > -1e9 else float('nan'):.3f} s): that node is stuck; "
-                        "stopping"
-                    )
-            waited = self.paced[topic]
-            waited[0] += 1
-            waited[1] += time.monotonic() - t0
-        return None
+        """Lock-step: wait for the followers before stepping past the current tick
+        (:meth:`FollowerPacer.wait`; ``final``: the run's last tick)."""
+        return self.pacer.wait(
+            executor, self.step * self.dt_ns, self.cfg["command_timeout"], final=final
+        )
 
     def _on_release(self, msg: ReleaseCommand) -> None:
         if self.release_done:
@@ -711,11 +677,9 @@ def _run(node: PlantNode, executor) -> int:
     wall = time.monotonic() - wall0
     sim = node.step * node.params.dt_plant
     log.info(f"DONE: {sim:.2f} s of sim time in {wall:.2f} s wall ({sim / max(wall, 1e-9):.1f}x)")
-    if node.paced:
-        waits = ", ".join(
-            f"{topic} {int(n)} times ({s:.2f} s wall)" for topic, (n, s) in node.paced.items()
-        )
-        log.info(f"lock-step pacing: waited for {waits}")
+    pacing = node.pacer.report()
+    if pacing:
+        log.info(pacing)
     executor.flush()  # the last tick's publications (counted in the report)
     report = executor.delivery_report()
     if report:

@@ -35,13 +35,13 @@ from typing import Any
 import numpy as np
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
-from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import Imu as ImuMsg
 from sensor_msgs.msg import MagneticField
 
 from balloon_common import topics
 from balloon_common.cdr import checked_writer
+from balloon_common.ledger import CountingNode
 from balloon_common.node_util import drop_sim_clock, run_node, sec_nsec, sec_to_stamp
 from balloon_common.qos import DATA_QOS
 from balloon_msgs.msg import Encoder, SensorSync, SensorTruth, StarTracker
@@ -121,7 +121,7 @@ class _Channel:
         raise NotImplementedError
 
 
-class _SensorShell(Node):
+class _SensorShell(CountingNode):
     """Common shell: parameters, truth subscription, delayed publishing, sync barrier.
 
     A shell hosts one or more :class:`_Channel` (``CHANNELS``); each samples its model on the

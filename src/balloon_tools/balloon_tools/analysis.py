@@ -416,6 +416,14 @@ def _loss(data: Any, m: dict[str, Any], problems: list[str]) -> None:
         out[topic] = entry
     total = sum(int(v.get("lost", 0)) for v in out.values())
     m["loss"] = {"total_lost": total, "topics": out}
+    ledger = Path(data.path).parent / "ledger"  # a SIL run's: what every node sent
+    if ledger.is_dir() and any(ledger.glob("*.json")):
+        from .loss import account, lines, read_ledger
+
+        acc = account(read_ledger(ledger), {t: len(s) for t, s in data.topics.items()})
+        m["loss"]["accounting"] = acc
+        m["loss"]["total_lost"] = max(total, acc["lost"])
+        problems.extend(lines(acc))
 
 
 def _control_latency(data: Any, m: dict[str, Any], problems: list[str]) -> None:

@@ -21,6 +21,7 @@ _REGISTRARS = (
     "balloon_tools.sil_config",  # sil-config
     "balloon_tools.analysis",  # analyze
     "balloon_tools.replay",  # replay
+    "balloon_tools.loss",  # loss
     "balloon_tools.campaign",  # campaign, envelope
 )
 

@@ -26,7 +26,8 @@
   measured from a sim-time bag (``balloon analyze`` uses it for the control latency).
 * Progress: ``/recorder/progress`` (balloon_msgs/Progress: the newest /clock taken, the
   messages taken, written and queued) every ``progress_period`` of sim time, as /clock
-  advances.
+  advances, and every ``PROGRESS_IDLE_PERIOD`` wall seconds while messages arrive and /clock
+  stands still (the last tick's outputs, after the last /clock).
   A lock-stepped plant paces itself with it (its ``recorder_max_lag``), so that the
   recorder's transport queue and reader histories never overflow, whatever the scheduler
   does (docs/architecture.md, "Lock-step protocol").
@@ -66,6 +67,8 @@ LATCHED_TOPICS = (
     topics.CONTROLLER_STATUS,
     topics.DROP_STATUS,
 )
+#: [s wall] /recorder/progress also goes out this often while messages arrive and /clock stands
+PROGRESS_IDLE_PERIOD = 0.1
 #: flow control, not flight data: the recorder's own progress and the arbiter's
 DEFAULT_EXCLUDE = [
     "/rosout",
@@ -330,6 +333,7 @@ class Recorder:
         self._progress_pub = None
         self._progress_seq = 0
         self._progress_ns = -(2**62)  # sim stamp of the last /recorder/progress
+        self._progress_received = 0  # its message count
         # (its stamp is the newest /clock: none when /clock is not recorded)
         if self.progress_period > 0.0 and self._wanted(topics.CLOCK):
             from balloon_common.qos import FOLLOWER_QOS
@@ -349,6 +353,12 @@ class Recorder:
 
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.timer = node.create_timer(period, self._on_discovery_timer, clock=self._steady)
+        if self._progress_pub is not None:
+            # what arrives after the newest /clock (the last tick's outputs) is counted too:
+            # a publisher that ends the run waits for the count (balloon replay)
+            self._progress_timer = node.create_timer(
+                PROGRESS_IDLE_PERIOD, self._on_progress_timer, clock=self._steady
+            )
         self._discover()
         # "READY" is what scripts/sil.sh waits for in the node's log
         log.info(
@@ -510,6 +520,11 @@ class Recorder:
             if newest - self._progress_ns >= self.progress_period * 1e9 - 1000:
                 self._publish_progress(newest)
 
+    def _on_progress_timer(self) -> None:
+        sink = self.sink
+        if sink.clock_sim and sink.written + len(sink.queue) != self._progress_received:
+            self._publish_progress(max(self._progress_ns, sink.clock_sim[-1]))
+
     def _publish_progress(self, sim_ns: int) -> None:
         """/recorder/progress: taken up to the /clock ``sim_ns`` (all that came before it)."""
         sink = self.sink
@@ -520,6 +535,7 @@ class Recorder:
         m.seq = self._progress_seq
         m.received, m.done, m.backlog = written + backlog, written, backlog
         self._progress_pub.publish(m)
+        self._progress_received = m.received
         self._progress_seq += 1
         self._progress_ns = sim_ns
 

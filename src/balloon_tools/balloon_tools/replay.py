@@ -22,7 +22,11 @@ Output (``--out``, default ``<run dir>/replay-<UTC time>``): ``bag/`` (the repla
 ``params/`` (the parameter files the nodes ran with, ``--set`` overrides applied), ``logs/``,
 ``replay.json`` (the report; also printed with ``--json``).
 
-Exit codes: 0 identical; 1 divergence (or a node failure during the replay), printed;
+Every message the player played and the nodes published must be in the replay's bag
+(:func:`balloon_tools.loss.account`, per topic in ``replay.json`` ``bag_accounting``).
+
+Exit codes: 0 identical, nothing lost; 1 divergence, a node failure during the replay, or a
+bag that misses messages (each printed);
 2 bad input (no bag, no parameter files, missing topics, bad ``--set``); 130 interrupted.
 Every child runs in its own session and is stopped in every outcome (and gets SIGTERM should
 this process die).
@@ -42,6 +46,9 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+from .loss import account, read_ledger
+from .loss import lines as loss_lines
 
 __all__ = [
     "INPUT_TOPICS",
@@ -591,6 +598,19 @@ class Children:
             self._close(name)
 
 
+def _follower_lags(params_dir: Path) -> dict[str, int]:
+    """How far the player may run ahead of the recorder and the arbiter [ns sim]: the flight's
+    own pacing (its plant.yaml, else the plant's defaults)."""
+    from balloon_plant.node import FOLLOWERS, NODE_PARAMS
+
+    path = params_dir / "plant.yaml"
+    plant = _load_params(path) if path.is_file() else {}
+    return {
+        topic: round(float(plant.get(name, NODE_PARAMS[name][0])) * 1e9)
+        for topic, name in FOLLOWERS.items()
+    }
+
+
 def _free_domain() -> tuple[int, Any]:
     """A ROS domain id in [20, 120] held with sil.sh's lock files for the life of the replay."""
     import fcntl
@@ -665,11 +685,13 @@ def _play_once(
     startup_timeout: float,
     settle: float,
     first_tick_timeout: float,
+    lags: dict[str, int],
     log,
-) -> tuple[dict[str, list[tuple[int, bytes]]], float, float, dict[str, Any]]:
+) -> tuple[dict[str, list[tuple[int, bytes]]], float, float, dict[str, Any], dict[str, int]]:
     """One attempt: start the nodes, play every tick, stop the nodes.
 
-    Returns (captured outputs, playback wall time, start-up wall time, node exit codes).
+    Returns (captured outputs, playback wall time, start-up wall time, node exit codes,
+    messages the player sent per topic).
     """
     node = None
     rclpy = None
@@ -705,13 +727,40 @@ def _play_once(
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.signals import SignalHandlerOptions
 
-        from balloon_common.qos import CLOCK_QOS, DATA_QOS, DECISION_QOS, OUTPUT_QOS
+        from balloon_common.ledger import CountingNode, sent_counts
+        from balloon_common.pacing import FollowerPacer
+        from balloon_common.qos import CLOCK_QOS, DATA_QOS, DECISION_QOS, FOLLOWER_QOS, OUTPUT_QOS
+        from balloon_common.topics import ALL_TOPICS, RECORDER_PROGRESS
+        from balloon_msgs.msg import Progress
 
         rclpy = _rclpy
         rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
-        node = rclpy.create_node("replay_player")
+        node = CountingNode("replay_player")
         executor = SingleThreadedExecutor()
         executor.add_node(node)
+        # the player is the lock-stepped publisher here: it paces itself with the recorder and
+        # the arbiter as the plant does in flight, else a recorder that falls behind loses
+        # what the writers' KEEP_LAST histories overwrite (balloon_common.pacing)
+        pacer = FollowerPacer(node, lags)
+        recorder_taken = [0]  # messages the recorder has taken (its /recorder/progress)
+
+        def on_recorder_progress(msg: Progress) -> None:
+            recorder_taken[0] = max(recorder_taken[0], int(msg.received))
+
+        def recorder_caught_up(timeout: float) -> bool:
+            """Wait until the recorder has taken what the player sent and what the nodes
+            published so far (the player takes all of it itself)."""
+            expected = sum(n for t, n in sent_counts([node]).items() if t in ALL_TOPICS)
+            expected += sum(len(captured[t]) for t in OUTPUT_TOPICS if t in ALL_TOPICS)
+            deadline = time.monotonic() + timeout
+            while recorder_taken[0] < expected:
+                if time.monotonic() > deadline:
+                    return False
+                executor.spin_once(timeout_sec=0.05)
+                check()
+            return True
+
+        node.create_subscription(Progress, RECORDER_PROGRESS, on_recorder_progress, FOLLOWER_QOS)
 
         def check() -> None:
             if stop["sig"] is not None:
@@ -791,6 +840,7 @@ def _play_once(
                 for t, sub in subs.items()
                 if sub.get_publisher_count() < 1 or node.count_subscribers(t) < OUTPUT_READERS[t]
             ]
+            waiting += [t for t in lags if node.count_publishers(t) < 1]
             if ready and not waiting:
                 break
             if time.monotonic() > deadline:
@@ -809,7 +859,13 @@ def _play_once(
 
         # lock-step playback
         t_play = time.monotonic()
+        prev_ns = None
         for tick in flight.ticks:
+            if prev_ns is not None:
+                error = pacer.wait(executor, prev_ns, tick_timeout)
+                if error:
+                    raise _NodeFailed(error)
+            prev_ns = tick.stamp_ns
             for topic, raw in tick.msgs:
                 p = pubs.get(topic)
                 if p is not None:
@@ -833,6 +889,11 @@ def _play_once(
                     missing = first_tick_missing(flight, tick.stamp_ns, captured)
                 if missing:
                     raise _FirstTickLost(missing)
+                if not recorder_caught_up(first_tick_timeout):
+                    raise _FirstTickLost(
+                        "the recorder did not take every message of the first tick (t = "
+                        f"{tick.stamp_ns * 1e-9:.3f} s): it matched the writers too late"
+                    )
                 if "barrier incomplete" in kids.log_text("controller"):
                     raise _FirstTickLost(
                         "the first tick ran on an incomplete barrier (some inputs of t = "
@@ -851,7 +912,14 @@ def _play_once(
                         f"(subscribers matched per replayed topic {matched}); "
                         f"controller log tail:\n{tail}"
                     )
+        # the followers take / judge the last tick before anything is stopped
+        error = pacer.wait(executor, flight.ticks[-1].stamp_ns, tick_timeout, final=True)
+        if error:
+            raise _NodeFailed(error)
         play_wall = time.monotonic() - t_play
+        pacing = pacer.report()
+        if pacing:
+            log(f"replay: {pacing}")
         # the arbiter is not in the loop: wait for its outputs of the last ticks
         # and for the estimate and status published after the last command
         want = {t: v[-1][0] for t, v in flight.outputs.items() if v and t != DROP_RELEASE}
@@ -868,6 +936,8 @@ def _play_once(
         end = time.monotonic() + 0.3
         while time.monotonic() < end:
             executor.spin_once(timeout_sec=0.05)
+        # nothing is stopped before the recorder has taken every message of the replay
+        recorder_caught_up(tick_timeout)
         node_rc = {n: kids.stop(n, signal.SIGINT, 10.0) for n in ("controller", "arbiter")}
         node_rc["recorder"] = kids.stop("recorder", signal.SIGINT, 30.0)
         rec_ok = node_rc["recorder"] == 0 and (out / "bag" / "metadata.yaml").is_file()
@@ -876,13 +946,14 @@ def _play_once(
                 f"the replay's recorder did not close its bag (exit code "
                 f"{node_rc['recorder']}); see {out / 'logs'}/recorder.log"
             )
+        sent = sent_counts([node])  # the player's inputs; the nodes' outputs: their ledger
     finally:
         kids.stop_all()
         if node is not None:
             node.destroy_node()
         if rclpy is not None:
             rclpy.try_shutdown()
-    return captured, play_wall, t_start, node_rc
+    return captured, play_wall, t_start, node_rc, sent
 
 
 def run_replay(
@@ -924,6 +995,7 @@ def run_replay(
             "(lockstep: false): only lock-step flights replay exactly"
         )
     flight = load_flight(bag, dt_plant, perfect)
+    lags = _follower_lags(params_dir)
     t_load = time.monotonic() - wall0
     log(
         f"replay: {bag}: {len(flight.ticks)} ticks ({flight.duration:.2f} s of sim time), "
@@ -939,6 +1011,9 @@ def run_replay(
     env["ROS_DOMAIN_ID"] = str(domain)
     env["ROS_LOG_DIR"] = str(out / "logs" / "ros")
     env["PYTHONUNBUFFERED"] = "1"
+    from balloon_common.ledger import LEDGER_ENV
+
+    env[LEDGER_ENV] = str(out / "ledger")  # what the replayed nodes sent
     os.environ["ROS_DOMAIN_ID"] = str(domain)  # the player, in this process
 
     stop = {"sig": None}
@@ -952,7 +1027,7 @@ def run_replay(
         for attempt in range(1, attempts + 1):
             try:
                 kids = Children(out / "logs", env)
-                captured, play_wall, t_start, node_rc = _play_once(
+                captured, play_wall, t_start, node_rc, sent = _play_once(
                     flight,
                     out,
                     kids,
@@ -964,6 +1039,7 @@ def run_replay(
                     startup_timeout,
                     settle,
                     first_tick_timeout,
+                    lags,
                     log,
                 )
             except _FirstTickLost as exc:
@@ -974,6 +1050,7 @@ def run_replay(
                 import shutil
 
                 shutil.rmtree(out / "bag", ignore_errors=True)
+                shutil.rmtree(out / "ledger", ignore_errors=True)
                 for f in (out / "logs").glob("*.log"):
                     if ".attempt" not in f.name:
                         f.rename(f.with_name(f"{f.stem}.attempt{attempt}.log"))
@@ -999,6 +1076,10 @@ def run_replay(
             f"the replay's bag differs from what the nodes published (the "
             f"recorder matched late?): {bag_check}"
         )
+    # every message played or published is in the replay's bag (balloon_tools.loss)
+    for topic, n in read_ledger(out / "ledger").items():
+        sent[topic] = sent.get(topic, 0) + n
+    accounting = account(sent, {t: len(v) for t, v in raws.items()})
     forced = [
         line.split("]: ", 1)[-1]
         for line in (out / "logs" / "controller.log").read_text(errors="replace").splitlines()
@@ -1025,7 +1106,9 @@ def run_replay(
             "node_exit_codes": node_rc,
             "warnings": flight.warnings,
             "perfect_measurement": perfect,
-            "replay_bag_complete": not bag_check,
+            "replay_bag_complete": not bag_check and accounting["complete"],
+            "bag_accounting": accounting,
+            "bag_problems": loss_lines(accounting) + [f"{t}: {v}" for t, v in bag_check.items()],
             "restarts": retried,
         }
     )
@@ -1079,7 +1162,11 @@ def _cmd_replay(args: argparse.Namespace) -> int:
             f"({report['speed']:.1f}x real time); report {out / 'replay.json'}, "
             f"bag {out / 'bag'}"
         )
-    return EXIT_OK if report["identical"] else EXIT_DIVERGED
+    for line in report["bag_problems"]:
+        print(f"balloon replay: INCOMPLETE BAG: {line}", file=sys.stderr)
+    if report["identical"] and report["replay_bag_complete"]:
+        return EXIT_OK
+    return EXIT_DIVERGED
 
 
 def register(subparsers: Any) -> None:
@@ -1088,7 +1175,8 @@ def register(subparsers: Any) -> None:
         help="replay a SIL bag through fresh controller/arbiter nodes, compare the commands",
         description=__doc__.split("\n\n")[1],
         epilog="Writes OUT/bag, OUT/params, OUT/logs, OUT/replay.json. Exit codes: 0 identical, "
-        "1 divergence (the first one printed) or node failure, 2 bad input, 130 interrupted.",
+        "1 divergence (the first one printed), node failure or a bag that lost messages, "
+        "2 bad input, 130 interrupted.",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("bag", help="the recorded bag (a SIL run's DIR/bag)")
