@@ -131,15 +131,15 @@ def _unpaced_copy(flight, dst):
 
 @pytest.mark.parametrize("paced", [True, False], ids=["paced", "unpaced"])
 def test_a_stalled_recorder_loses_nothing_when_the_player_paces_itself(flight, tmp_path, paced):
-    """The recorder is stopped (SIGSTOP) for 2 s as playback runs. Without flow control the
-    player runs on, the writers' KEEP_LAST histories overwrite what the recorder has not taken,
-    and the bag loses most of the flight: the replay must say so, per topic, and exit 1. With
-    the player pacing itself on /recorder/progress, every message played and published is in
-    the bag."""
+    """The recorder is stopped (SIGSTOP) 0.2 s into playback. Without flow control the player
+    plays the whole flight into it (it is resumed once playback is over), the writers' KEEP_LAST
+    histories overwrite what the recorder has not taken, and the bag loses most of the flight:
+    the replay must say so, per topic, and exit 1. With the player pacing itself on
+    /recorder/progress, a 2 s stall loses nothing."""
     src = flight if paced else _unpaced_copy(flight, tmp_path / "unpaced")
     out = tmp_path / "rep"
     proc = subprocess.Popen(
-        [str(REPLAY), str(src / "bag"), "--out", str(out)],
+        [str(REPLAY), str(src / "bag"), "--out", str(out), "--tick-timeout", "10"],
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,
@@ -157,7 +157,13 @@ def test_a_stalled_recorder_loses_nothing_when_the_player_paces_itself(flight, t
         assert recorder, "".join(lines)
         time.sleep(0.2)
         os.kill(int(recorder[0]), signal.SIGSTOP)
-        time.sleep(2.0)
+        if paced:  # the player waits for the recorder: any stall loses nothing
+            time.sleep(2.0)
+        else:  # the player runs on: the whole flight is played into the stopped recorder
+            for line in proc.stdout:
+                lines.append(line)
+                if "ticks played" in line:
+                    break
         os.kill(int(recorder[0]), signal.SIGCONT)
         lines += proc.stdout.readlines()
         rc = proc.wait(timeout=300)
@@ -289,8 +295,12 @@ def test_sigint_stops_every_node(flight, tmp_path):
         text = proc.stdout.read()
         assert rc == 130, text
         assert "interrupted" in text
-        time.sleep(0.5)
-        alive = [p for p in kids if os.path.exists(f"/proc/{p}")]
+        # the replay waited for its children before it exited: give the kernel the reaping
+        deadline = time.monotonic() + 5.0
+        alive = kids
+        while alive and time.monotonic() < deadline:
+            alive = [p for p in kids if os.path.exists(f"/proc/{p}")]
+            time.sleep(0.05)
         assert not alive, f"children left: {alive}"
         assert not _procs_with(str(out))
     finally:

@@ -27,6 +27,23 @@ from typing import Any
 
 import numpy as np
 
+from balloon_common.topics import (
+    ACTUATOR_COMMAND,
+    ACTUATOR_STATE,
+    CLOCK,
+    CONTROLLER_STATUS,
+    DISTURBANCE_TRUTH,
+    DROP_RELEASE,
+    DROP_STATUS,
+    ENCODER,
+    ESTIMATOR_STATE,
+    IMU,
+    MAG,
+    PLANT_STATE,
+    RELEASE_TRUTH,
+    STAR_TRACKER,
+)
+
 __all__ = ["TILT_LIMIT_DEG", "TILT_RATE_LIMIT_DEG_S", "analyze", "compute_metrics", "register"]
 
 TILT_LIMIT_DEG = 0.5
@@ -34,20 +51,9 @@ TILT_RATE_LIMIT_DEG_S = 0.1
 DELTA_MAX = 0.2  # [m] (ActuatorState.DELTA_MAX)
 DELTA_DOT_MAX = 0.1  # [m/s]
 
-PLANT_STATE = "/plant/state"
-ACTUATOR_STATE = "/plant/actuator_state"
-RELEASE_TRUTH = "/plant/release_truth"
-DROP_RELEASE = "/drop/release"
-DROP_STATUS = "/drop/status"
-ESTIMATOR_STATE = "/estimator/state"
-ACTUATOR_COMMAND = "/actuator/command"
-STAR_TRACKER = "/sensors/star_tracker"
-ENCODER = "/sensors/encoder"
-IMU = "/sensors/imu"
-MAG = "/sensors/mag"
 SENSOR_TOPICS = (IMU, MAG, ENCODER, STAR_TRACKER)
 # topics of which the analysis needs only header stamp and seq (read without decoding)
-STAMPS_ONLY = (IMU, MAG, "/clock", "/plant/disturbance", "/controller/status")
+STAMPS_ONLY = (IMU, MAG, CLOCK, DISTURBANCE_TRUTH, CONTROLLER_STATUS)
 # nominal rates of docs/architecture.md [Hz]
 EXPECTED_RATES = {
     PLANT_STATE: 100.0,
@@ -59,8 +65,8 @@ EXPECTED_RATES = {
     ACTUATOR_COMMAND: 20.0,
     ESTIMATOR_STATE: 20.0,
     DROP_STATUS: 20.0,
-    "/controller/status": 20.0,
-    "/plant/disturbance": 20.0,
+    CONTROLLER_STATUS: 20.0,
+    DISTURBANCE_TRUTH: 20.0,
 }
 
 

@@ -47,6 +47,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from balloon_common.cdr import header_stamp_ns
+from balloon_common.topics import ACTUATOR_COMMAND as CMD
+from balloon_common.topics import ACTUATOR_STATE as ACT
+from balloon_common.topics import CLOCK, DROP_RELEASE, DROP_STATUS, ENCODER, IMU, MAG, PLANT_STATE
+from balloon_common.topics import CONTROLLER_STATUS as STATUS
+from balloon_common.topics import ESTIMATOR_STATE as EST
+from balloon_common.topics import SENSOR_SYNC as SYNC
+from balloon_common.topics import STAR_TRACKER as STAR
+
 from .loss import account, read_ledger
 from .loss import lines as loss_lines
 
@@ -60,16 +69,6 @@ __all__ = [
     "register",
     "run_replay",
 ]
-
-IMU, MAG, ENCODER, STAR = (
-    "/sensors/imu",
-    "/sensors/mag",
-    "/sensors/encoder",
-    "/sensors/star_tracker",
-)
-SYNC, ACT, CLOCK, PLANT_STATE = "/sensors/sync", "/plant/actuator_state", "/clock", "/plant/state"
-CMD, EST, STATUS = "/actuator/command", "/estimator/state", "/controller/status"
-DROP_STATUS, DROP_RELEASE = "/drop/status", "/drop/release"
 
 #: republished topics, in the order they are published within a tick
 INPUT_TOPICS = (CLOCK, IMU, MAG, ENCODER, STAR, PLANT_STATE, SYNC, ACT)
@@ -92,13 +91,6 @@ class BadInput(Exception):
 # --------------------------------------------------------------------------------------------
 # reading the flight (ROS-free)
 # --------------------------------------------------------------------------------------------
-def _stamp_ns(raw: bytes) -> int:
-    """header.stamp (or Clock.clock) of a CDR message: the first field of every type here."""
-    order = "<" if raw[1] == 1 else ">"
-    sec, nsec = struct.unpack_from(order + "iI", raw, 4)
-    return sec * 1_000_000_000 + nsec
-
-
 @dataclass
 class Tick:
     k: int  # plant step index of the tick (t = k * dt_plant)
@@ -171,11 +163,11 @@ def load_flight(bag: str | Path, dt_plant: float, perfect: bool) -> Flight:
         out = []
         for i, raw in enumerate(raws.get(topic, [])):
             m = store.deserialize_cdr(raw, types[topic])
-            out.append(((m.seq, _stamp_ns(raw), i), raw))
+            out.append(((m.seq, header_stamp_ns(raw), i), raw))
         return [r for _k, r in sorted(out, key=lambda x: x[0])]
 
     def sort_by_stamp(topic: str) -> list[tuple[int, bytes]]:
-        rows = [(_stamp_ns(r), i, r) for i, r in enumerate(raws.get(topic, []))]
+        rows = [(header_stamp_ns(r), i, r) for i, r in enumerate(raws.get(topic, []))]
         rows.sort(key=lambda x: (x[0], x[1]))
         return [(s, r) for s, _i, r in rows]
 
@@ -222,7 +214,7 @@ def load_flight(bag: str | Path, dt_plant: float, perfect: bool) -> Flight:
                 end = pos[topic]  # announced by a node that sent no sync at t_k: nothing new
             else:  # not counted by any sync: by stamp
                 end = pos[topic]
-                while end < len(stream) and _stamp_ns(stream[end]) <= t_ns:
+                while end < len(stream) and header_stamp_ns(stream[end]) <= t_ns:
                     end += 1
             msgs += [(topic, r) for r in stream[pos[topic] : end]]
             pos[topic] = max(pos[topic], end)
@@ -796,7 +788,7 @@ def _play_once(
         last_rx = [time.monotonic()]
 
         def on_out(topic: str, raw: bytes) -> None:
-            s = _stamp_ns(raw)
+            s = header_stamp_ns(raw)
             captured[topic].append((s, raw))
             if topic == CMD:
                 cmd_seen.add(s)
@@ -917,6 +909,7 @@ def _play_once(
         if error:
             raise _NodeFailed(error)
         play_wall = time.monotonic() - t_play
+        log(f"replay: {len(flight.ticks)} ticks played in {play_wall:.2f} s wall")
         pacing = pacer.report()
         if pacing:
             log(f"replay: {pacing}")
