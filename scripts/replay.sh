@@ -13,9 +13,11 @@
 # Republishes the recorded sensor, actuator-state and clock messages (the bag's own bytes) tick by
 # tick into fresh controller and arbiter nodes, waiting for each tick's command, records their
 # outputs (OUT/bag) and compares /actuator/command, /estimator/state, /controller/status,
-# /drop/status and /drop/release with the original, bit for bit. Writes OUT/replay.json.
-# Exit code: 0 identical, 1 divergence (first one printed) or node failure, 2 bad input
-# (no bag, no parameter files, missing topics), 130 interrupted (every child stopped).
+# /drop/status and /drop/release with the original, bit for bit, and checks that OUT/bag holds
+# every message played and published (per topic in OUT/replay.json, bag_accounting).
+# Exit code: 0 identical and nothing lost, 1 divergence (first one printed), node failure or a
+# replay bag missing messages (topic and count printed), 2 bad input (no bag, no parameter
+# files, missing topics, an --out that cannot be written), 130 interrupted (every child stopped).
 set -uo pipefail
 
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"

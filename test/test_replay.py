@@ -248,6 +248,12 @@ def test_bad_input_is_exit_code_2_naming_what_is_missing(flight, tmp_path):
     assert proc.returncode == 2 and "controller.yaml" in proc.stderr, proc.stderr
     proc = _replay(flight / "bag", "--set", "controller.no_such=1", "--out", tmp_path / "c")
     assert proc.returncode == 2 and "controller.no_such" in proc.stderr, proc.stderr
+    blocker = tmp_path / "a_file"  # an --out that cannot be created (root ignores modes)
+    blocker.write_text("")
+    proc = _replay(flight / "bag", "--out", blocker / "rep")
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    assert f"cannot write the replay directory {blocker / 'rep'}" in proc.stderr, proc.stderr
+    assert "Traceback" not in proc.stderr
     # a bag without the sync barrier and the actuator state cannot be replayed
     from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 

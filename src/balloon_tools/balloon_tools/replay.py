@@ -977,8 +977,11 @@ def run_replay(
         )
     if (out / "bag").exists():
         raise BadInput(f"{out / 'bag'} already exists: choose another --out")
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "logs").mkdir(exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "logs").mkdir(exist_ok=True)
+    except OSError as exc:
+        raise BadInput(f"cannot write the replay directory {out}: {exc.strerror}") from None
     flat = prepare_params(params_dir, out, overrides)
     perfect = bool(flat.get("estimator.perfect_measurement", False))
     dt_plant = float(flat.get("dt_plant", 0.01))
