@@ -1,4 +1,4 @@
 """Pieces shared by every balloon package: topic names, QoS, parameter files, node helpers.
 
-`topics` and `paramfile` are ROS-free; `qos` and `node_util` import rclpy and are for node shells.
+`topics`, `requirement` and `paramfile` are ROS-free; `qos` and `node_util` import rclpy and are for node shells.
 """

@@ -47,6 +47,7 @@ from balloon_common.node_util import (
 )
 from balloon_common.pacing import FollowerPacer
 from balloon_common.qos import CLOCK_QOS, DATA_QOS, DECISION_QOS
+from balloon_common.requirement import TILT_MAX_DEG, TILT_RATE_MAX_DEG_S
 from balloon_msgs.msg import (
     ActuatorCommand,
     ActuatorState,
@@ -273,7 +274,7 @@ class PlantNode(CountingNode):
         tilt, rate, quat, omega, delta = self.history[k]
         quat = Quaternion(x=quat[0], y=quat[1], z=quat[2], w=quat[3])
         omega = _vec(omega)
-        lim_t, lim_r = math.radians(0.5), math.radians(0.1)
+        lim_t, lim_r = math.radians(TILT_MAX_DEG), math.radians(TILT_RATE_MAX_DEG_S)
         out = ReleaseTruth()
         out.header.stamp = sec_to_stamp(k * self.params.dt_plant)
         out.header.frame_id = "world"

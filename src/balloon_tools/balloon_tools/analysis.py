@@ -27,6 +27,8 @@ from typing import Any
 
 import numpy as np
 
+from balloon_common.requirement import TILT_MAX_DEG as TILT_LIMIT_DEG
+from balloon_common.requirement import TILT_RATE_MAX_DEG_S as TILT_RATE_LIMIT_DEG_S
 from balloon_common.topics import (
     ACTUATOR_COMMAND,
     ACTUATOR_STATE,
@@ -46,10 +48,6 @@ from balloon_common.topics import (
 
 __all__ = ["TILT_LIMIT_DEG", "TILT_RATE_LIMIT_DEG_S", "analyze", "compute_metrics", "register"]
 
-TILT_LIMIT_DEG = 0.5
-TILT_RATE_LIMIT_DEG_S = 0.1
-DELTA_MAX = 0.2  # [m] (ActuatorState.DELTA_MAX)
-DELTA_DOT_MAX = 0.1  # [m/s]
 
 SENSOR_TOPICS = (IMU, MAG, ENCODER, STAR_TRACKER)
 # topics of which the analysis needs only header stamp and seq (read without decoding)

@@ -855,6 +855,8 @@ def synthetic_flight(
     per-node SensorSync counters are keyed ``/sensors/sync#<node>``.
     Release: command and truth at ``release_at`` with the given true tilt/rate [rad, rad/s].
     """
+    from balloon_common.requirement import TILT_MAX_DEG, TILT_RATE_MAX_DEG_S
+
     store = make_typestore()
     T = store.types
     drop_seq = drop_seq or {}
@@ -1013,10 +1015,10 @@ def synthetic_flight(
                     header=header(t),
                     seq=s,
                     tilt=abs(th),
-                    tilt_limit=math.radians(0.5),
+                    tilt_limit=math.radians(TILT_MAX_DEG),
                     tilt_margin=0.0,
                     tilt_rate=abs(thd),
-                    tilt_rate_limit=math.radians(0.1),
+                    tilt_rate_limit=math.radians(TILT_RATE_MAX_DEG_S),
                     tilt_rate_margin=0.0,
                     k_sigma=3.0,
                     tilt_ok=a < 0.5,
@@ -1085,8 +1087,8 @@ def synthetic_flight(
                     seq=s,
                     capsule_tilt=release_tilt,
                     capsule_tilt_rate=release_rate,
-                    tilt_limit=math.radians(0.5),
-                    tilt_rate_limit=math.radians(0.1),
+                    tilt_limit=math.radians(TILT_MAX_DEG),
+                    tilt_rate_limit=math.radians(TILT_RATE_MAX_DEG_S),
                     requirement_met=bool(
                         math.degrees(release_tilt) < 0.5 and math.degrees(release_rate) < 0.1
                     ),
