@@ -266,7 +266,15 @@ paced="$(grep -ho 'lock-step pacing: .*' "$OUT/logs/plant.log" | tail -n 1)"
 # every message a node sent must be in the bag (balloon_tools.loss)
 if [ -f "$OUT/bag/metadata.yaml" ]; then
   loss_rc=0
-  balloon loss "$OUT" > "$OUT/logs/loss.log" 2>&1 || loss_rc=$?
+  senders=()  # the processes that leave a ledger (the recorder publishes nothing recorded)
+  for n in "${NODES[@]}"; do
+    case "$n" in
+      recorder) ;;
+      plant) if [ "$COMPOSED" = 1 ]; then senders+=(chain_node); else senders+=(plant); fi ;;
+      *) senders+=("$n") ;;
+    esac
+  done
+  balloon loss "$OUT" --expect "$(IFS=,; echo "${senders[*]}")" > "$OUT/logs/loss.log" 2>&1 || loss_rc=$?
   sed 's/^balloon loss: /sil.sh: /' "$OUT/logs/loss.log"
   [ "$loss_rc" = 0 ] || { echo "sil.sh: the bag does not hold every message sent (above; $OUT/logs/loss.log)" >&2; rc=1; }
 fi

@@ -7,8 +7,9 @@ come from the ledger the nodes leave at exit (:mod:`balloon_common.ledger`,
 recorded counts from the bag's metadata. Only recorded topics are accounted
 (:data:`balloon_common.topics.ALL_TOPICS`).
 
-``balloon loss RUN_OR_BAG [--ledger DIR]`` prints one line per topic with a loss and exits 1,
-0 when every message sent is in the bag (docs/analysis.md, "Loss").
+``balloon loss RUN_OR_BAG [--ledger DIR] [--expect P1,P2,...]`` prints one line per topic with
+a loss (and per expected process without a ledger) and exits 1, 0 when every message sent is
+in the bag (docs/analysis.md, "Loss accounting").
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-__all__ = ["account", "bag_counts", "lines", "read_ledger", "register"]
+__all__ = ["account", "bag_counts", "lines", "missing_ledgers", "read_ledger", "register"]
 
 EXIT_OK, EXIT_LOSS, EXIT_BAD_INPUT = 0, 1, 2
 
@@ -32,6 +33,17 @@ def read_ledger(directory: str | Path) -> dict[str, int]:
         for topic, n in json.loads(path.read_text())["sent"].items():
             out[topic] = out.get(topic, 0) + int(n)
     return out
+
+
+def missing_ledgers(directory: str | Path, expected: list[str]) -> list[str]:
+    """One line per expected process that left no ledger (it did not exit normally: what it
+    sent is unknown, so the bag cannot be accounted)."""
+    have = {p.stem for p in Path(directory).glob("*.json")}
+    return [
+        f"no ledger from process '{name}' (it did not exit normally): what it sent is unknown"
+        for name in expected
+        if name not in have
+    ]
 
 
 def bag_counts(bag: str | Path) -> dict[str, int]:
@@ -82,9 +94,11 @@ def _cmd_loss(args: argparse.Namespace) -> int:
         print(f"balloon loss: error: no ledger at {ledger} (give --ledger DIR)", file=sys.stderr)
         return EXIT_BAD_INPUT
     acc = account(read_ledger(ledger), bag_counts(bag))
+    missing = missing_ledgers(ledger, [n for n in (args.expect or "").split(",") if n])
+    acc["missing_ledgers"] = missing
     if args.json:
         print(json.dumps(acc, indent=2))
-    problems = lines(acc)
+    problems = missing + lines(acc)
     for line in problems:
         print(f"balloon loss: {line}", file=sys.stderr)
     if not args.json:
@@ -93,7 +107,7 @@ def _cmd_loss(args: argparse.Namespace) -> int:
             f"balloon loss: {bag}: {len(acc['topics'])} topics, {sent} messages sent, "
             f"{acc['lost']} lost, {acc['extra']} extra"
         )
-    return EXIT_OK if acc["complete"] else EXIT_LOSS
+    return EXIT_OK if acc["complete"] and not missing else EXIT_LOSS
 
 
 def register(subparsers: Any) -> None:
@@ -106,5 +120,10 @@ def register(subparsers: Any) -> None:
     )
     p.add_argument("run", help="run directory (holding bag/ and ledger/) or bag directory")
     p.add_argument("--ledger", help="the senders' ledger directory (default: beside the bag)")
+    p.add_argument(
+        "--expect",
+        metavar="P1,P2,...",
+        help="processes that must have left a ledger (a missing one is a failure: exit 1)",
+    )
     p.add_argument("--json", action="store_true", help="print the accounting as JSON")
     p.set_defaults(func=_cmd_loss)

@@ -56,7 +56,7 @@ from balloon_common.topics import ESTIMATOR_STATE as EST
 from balloon_common.topics import SENSOR_SYNC as SYNC
 from balloon_common.topics import STAR_TRACKER as STAR
 
-from .loss import account, read_ledger
+from .loss import account, missing_ledgers, read_ledger
 from .loss import lines as loss_lines
 
 __all__ = [
@@ -1076,6 +1076,7 @@ def run_replay(
     for topic, n in read_ledger(out / "ledger").items():
         sent[topic] = sent.get(topic, 0) + n
     accounting = account(sent, {t: len(v) for t, v in raws.items()})
+    accounting["missing_ledgers"] = missing_ledgers(out / "ledger", ["controller", "arbiter"])
     forced = [
         line.split("]: ", 1)[-1]
         for line in (out / "logs" / "controller.log").read_text(errors="replace").splitlines()
@@ -1102,9 +1103,13 @@ def run_replay(
             "node_exit_codes": node_rc,
             "warnings": flight.warnings,
             "perfect_measurement": perfect,
-            "replay_bag_complete": not bag_check and accounting["complete"],
+            "replay_bag_complete": not bag_check
+            and accounting["complete"]
+            and not accounting["missing_ledgers"],
             "bag_accounting": accounting,
-            "bag_problems": loss_lines(accounting) + [f"{t}: {v}" for t, v in bag_check.items()],
+            "bag_problems": accounting["missing_ledgers"]
+            + loss_lines(accounting)
+            + [f"{t}: {v}" for t, v in bag_check.items()],
             "restarts": retried,
         }
     )

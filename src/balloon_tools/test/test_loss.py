@@ -79,3 +79,12 @@ def test_balloon_loss_refuses_a_run_without_ledger_or_closed_bag(tmp_path):
     _clock_bag(tmp_path / "bag", 2)
     proc = _loss(tmp_path)
     assert proc.returncode == 2 and "no ledger at" in proc.stderr
+
+
+def test_a_process_without_ledger_is_a_failure_naming_it(tmp_path):
+    _clock_bag(tmp_path / "bag", 3)
+    _ledger(tmp_path / "ledger", plant={"/clock": 3})
+    assert _loss(tmp_path, "--expect", "plant").returncode == 0
+    proc = _loss(tmp_path, "--expect", "plant,imu")
+    assert proc.returncode == 1
+    assert "no ledger from process 'imu' (it did not exit normally)" in proc.stderr
