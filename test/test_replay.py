@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 from conftest import ROOT
 
+from balloon_common.cdr import header_stamp_ns
 from balloon_tools.bag import make_typestore, read_bag
 
 SIL = ROOT / "scripts" / "sil.sh"
@@ -274,6 +275,42 @@ def test_bad_input_is_exit_code_2_naming_what_is_missing(flight, tmp_path):
     proc = _replay(cut, "--params-dir", flight / "params", "--out", tmp_path / "d")
     assert proc.returncode == 2, proc.stdout + proc.stderr
     assert "/sensors/sync" in proc.stderr and "/plant/actuator_state" in proc.stderr
+
+
+def test_a_cut_short_flight_is_compared_as_far_as_it_was_recorded(flight, tmp_path):
+    """A flight whose recorder was killed: its inputs stop at 10 s and its outputs at 9.5 s
+    (the recorder takes them after the inputs). The replay compares each output as far as it
+    was recorded and says where the original stops, instead of calling the missing tail a
+    divergence."""
+    import shutil
+
+    from rosbags.rosbag2 import Reader, StoragePlugin, Writer
+
+    from balloon_tools.replay import INPUT_TOPICS
+
+    store = make_typestore()
+    run = tmp_path / "cut"
+    shutil.copytree(flight / "params", run / "params")
+    with (
+        Reader(flight / "bag") as reader,
+        Writer(run / "bag", version=9, storage_plugin=StoragePlugin.MCAP) as writer,
+    ):
+        conns = {
+            c.id: writer.add_connection(c.topic, c.msgtype, typestore=store)
+            for c in reader.connections
+        }
+        for c, stamp, raw in reader.messages():
+            t = header_stamp_ns(raw)
+            if t <= (10_000_000_000 if c.topic in INPUT_TOPICS else 9_500_000_000):
+                writer.write(conns[c.id], stamp, raw)
+    proc = _replay(run, "--out", tmp_path / "rep", "--json")
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    report = json.loads(proc.stdout)
+    assert report["identical"] and report["original_ends_s"] == pytest.approx(9.5)
+    assert "IDENTICAL up to t = 9.500 s, where the original recording stops" in proc.stderr
+    cmd = report["topics"]["/actuator/command"]
+    assert cmd["compared"] == 191 and cmd["beyond_original"] == 10, cmd  # 9.55 .. 10.0 s
+    assert any("cut-short flight" in w for w in report["warnings"]), report["warnings"]
 
 
 def test_sigint_stops_every_node(flight, tmp_path):

@@ -113,6 +113,10 @@ class Flight:
     def duration(self) -> float:
         return (self.ticks[-1].stamp_ns - self.ticks[0].stamp_ns) * 1e-9 if self.ticks else 0.0
 
+    def recorded_until_ns(self) -> dict[str, int]:
+        """Per output topic of every tick (not the release), its last recorded stamp."""
+        return {t: v[-1][0] for t, v in self.outputs.items() if v and t != DROP_RELEASE}
+
 
 def _read_raw(bag: Path) -> tuple[dict[str, str], dict[str, list[bytes]]]:
     from rosbags.highlevel import AnyReader
@@ -291,8 +295,12 @@ def compare_bags(
     original: dict[str, list[tuple[int, bytes]]],
     replayed: dict[str, list[tuple[int, bytes]]],
     types: dict[str, str],
+    until_ns: dict[str, int] | None = None,
 ) -> dict[str, Any]:
-    """Compare the recorded and replayed outputs, matched by header stamp; bit for bit."""
+    """Compare the recorded and replayed outputs, matched by header stamp; bit for bit.
+
+    ``until_ns``: per topic, where the original recording stops (a cut-short flight); later
+    replayed stamps are counted (``beyond_original``), not compared."""
     from .bag import make_typestore
 
     store = make_typestore()
@@ -307,7 +315,12 @@ def compare_bags(
         for s, r in orig:
             om.setdefault(s, r)
         rm: dict[int, bytes] = {}
+        beyond = 0
+        end = (until_ns or {}).get(topic)
         for s, r in rep:
+            if end is not None and s > end:
+                beyond += 1
+                continue
             rm.setdefault(s, r)
         diffs = 0
         first = None
@@ -345,6 +358,7 @@ def compare_bags(
             "compared": len(set(om) & set(rm)),
             "differing": diffs,
             "first_divergence": first,
+            "beyond_original": beyond,
         }
     firsts.sort(key=lambda x: (x[0], x[1]))
     first = firsts[0][2] if firsts else None
@@ -353,14 +367,17 @@ def compare_bags(
         "ticks_compared": per_topic.get(CMD, {}).get("compared", 0),
         "topics": per_topic,
         "first_divergence": first,
+        "original_ends_s": None if not until_ns else min(until_ns.values()) * 1e-9,
     }
 
 
 def summary_line(report: dict[str, Any]) -> str:
     n = report["ticks_compared"]
+    end = report.get("original_ends_s")
+    upto = "" if end is None else f" up to t = {end:.3f} s, where the original recording stops"
     if report["identical"]:
         counts = ", ".join(f"{t} {v['compared']}" for t, v in report["topics"].items())
-        return f"replay IDENTICAL: {n} ticks compared bit for bit ({counts})"
+        return f"replay IDENTICAL{upto}: {n} ticks compared bit for bit ({counts})"
 
     def where(f: dict[str, Any]) -> str:
         return (
@@ -381,7 +398,7 @@ def summary_line(report: dict[str, Any]) -> str:
         cmd_text = f"; first command divergence at {where(cmd)}"
     return (
         f"replay DIVERGED: first at {where(f)}{cmd_text} (differing messages: {ndiff}; "
-        f"{n} ticks compared)"
+        f"{n} ticks compared{upto})"
     )
 
 
@@ -1058,8 +1075,19 @@ def run_replay(
         if lock is not None:
             lock.close()
 
-    # compare what the new flight software published with the original
-    report = compare_bags(flight.outputs, captured, flight.types)
+    # compare what the new flight software published with the original, as far as it goes
+    ends = flight.recorded_until_ns()
+    # the controller answers every tick: a recording whose commands stop before its last input
+    # tick was cut short (recorder killed); each topic is compared as far as it was recorded
+    cut = CMD in ends and ends[CMD] < flight.ticks[-1].stamp_ns
+    if cut:
+        flight.warnings.append(
+            f"the original recording stops at t = {ends[CMD] * 1e-9:.3f} s, before its last "
+            f"input tick (t = {flight.ticks[-1].stamp_ns * 1e-9:.3f} s): a cut-short flight; "
+            "each output is compared as far as it was recorded "
+            f"({', '.join(f'{t} {v * 1e-9:.3f} s' for t, v in ends.items())})"
+        )
+    report = compare_bags(flight.outputs, captured, flight.types, ends if cut else None)
     # the replay's bag must hold the same outputs
     _types, raws = _read_raw(out / "bag")
     bag_check = {}
@@ -1121,7 +1149,7 @@ def run_replay(
 
 def _cmd_replay(args: argparse.Namespace) -> int:
     bag = Path(args.bag).resolve() if Path(args.bag).exists() else Path(args.bag)
-    if (bag / "bag" / "metadata.yaml").is_file() and not (bag / "metadata.yaml").is_file():
+    if (bag / "bag").is_dir() and not (bag / "metadata.yaml").is_file():
         bag = bag / "bag"  # the run directory was given
     if not bag.exists():
         print(f"balloon replay: no bag at {args.bag}", file=sys.stderr)
