@@ -184,23 +184,26 @@ def test_dds_is_polled_every_poll_period_while_local_work_keeps_coming(graph):
     node.create_subscription(Int32, topic_r, lambda m: got_r.append(m.data), QOS)
     ext_node = rclpy.create_node("ipc_ext", context=other)
     ext = ext_node.create_publisher(Int32, topic_r, QOS)
-    period = 0.1
+    period = 0.3  # long beside a spin (~50 us): >10 spins fit in it even when the machine stalls
     ex = LeanExecutor(context=ctx, intra_process=True, dds_poll_period=period)
     ex.add_node(node)
     assert _spin_until([ex], lambda: ext.get_subscription_count() == 1)
-    ex.spin_once(timeout_sec=0)  # DDS polled now
-    t0 = time.monotonic()
+    t_before = time.monotonic()
+    ex.spin_once(timeout_sec=0)  # DDS polled now, at some instant in [t_before, t_after]
+    t_after = time.monotonic()
     ext.publish(Int32(data=7))
-    spins = 0
+    spins = []  # (start, end) of every spin
     while not got_r:
-        pub_l.publish(Int32(data=spins))
-        spins += 1
+        pub_l.publish(Int32(data=len(spins)))
+        start = time.monotonic()
         ex.spin_once(timeout_sec=1.0)  # local work: returns at once, DDS only every period
-        assert time.monotonic() - t0 < 1.0, "the DDS message never came"
-    elapsed = time.monotonic() - t0
+        spins.append((start, time.monotonic()))
+        assert start - t_after < 10.0, "the DDS message never came"
     assert got_r == [7]
-    assert got_l == list(range(spins))  # every local message, once, in order
-    # taken at the first poll after the period, not at once (the spins in between skipped
-    # the DDS wait set), and not later
-    assert 0.8 * period < elapsed < period + 0.1, elapsed
-    assert spins > 10
+    assert got_l == list(range(len(spins)))  # every local message, once, in order
+    # taken only once the period had passed since the poll (the spins in between skipped the
+    # DDS wait set), and at the first spin after it; bounds on the spins' own instants, so a
+    # stall of the machine cannot break them
+    assert spins[-1][1] - t_before >= period, spins[-1]
+    assert len(spins) == 1 or spins[-2][0] < t_after + period, spins[-2:]
+    assert len(spins) > 10
