@@ -15,6 +15,7 @@ from typing import Any
 
 import rclpy
 from builtin_interfaces.msg import Time
+from rclpy.exceptions import InvalidParameterTypeException
 from rclpy.executors import Executor, ExternalShutdownException
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
@@ -28,6 +29,7 @@ __all__ = [
     "drop_sim_clock",
     "intra_process_enabled",
     "refuse_unknown_parameters",
+    "resolve_parameter_args",
     "run_node",
     "sec_nsec",
     "sec_to_stamp",
@@ -508,6 +510,172 @@ def refuse_unknown_parameters(node: Node) -> None:
         )
 
 
+_TRUE = frozenset("y Y yes Yes YES true True TRUE on On ON".split())
+_FALSE = frozenset("n N no No NO false False FALSE off Off OFF".split())
+_SPECIAL = {".nan": math.nan, ".NaN": math.nan, ".NAN": math.nan, ".inf": math.inf,
+            ".Inf": math.inf, ".INF": math.inf, "-.inf": -math.inf, "-.Inf": -math.inf,
+            "-.INF": -math.inf}  # fmt: skip
+
+
+def _c_number(text: str) -> int | float | None:
+    """What rcl's YAML reader makes of a plain scalar that is not a bool: C ``strtol`` (base 0:
+    ``0x10`` and ``010`` are integers), else ``strtod``, each on the whole text without range
+    error; None for a string."""
+    import ctypes
+
+    libc = ctypes.CDLL(None, use_errno=True)
+    raw = text.encode()
+    end = ctypes.c_char_p()
+    for fn, restype in ((libc.strtoll, ctypes.c_longlong), (libc.strtod, ctypes.c_double)):
+        fn.restype = restype
+        args = (raw, ctypes.byref(end)) + ((0,) if fn is libc.strtoll else ())
+        ctypes.set_errno(0)
+        value = fn(*args)
+        if ctypes.get_errno() == 0 and raw and end.value == b"":
+            return value if restype is ctypes.c_double else int(value)
+    return None
+
+
+def _rcl_scalar(event: Any) -> Any:
+    """One YAML scalar typed as rcl types it (quoted or ``!!str``: a string)."""
+    text = event.value
+    if event.style in ("'", '"') or event.tag == "tag:yaml.org,2002:str":
+        return text
+    if text in _TRUE or text in _FALSE:
+        return text in _TRUE
+    if text in _SPECIAL:
+        return _SPECIAL[text]
+    number = _c_number(text)
+    return text if number is None else number
+
+
+def _rcl_node(events: Any, first: Any) -> Any:
+    """The value that starts with event ``first``: scalar, list or dict (of rcl-typed scalars)."""
+    import yaml
+
+    if isinstance(first, yaml.ScalarEvent):
+        return _rcl_scalar(first)
+    if isinstance(first, yaml.SequenceStartEvent):
+        out = []
+        while not isinstance(ev := next(events), yaml.SequenceEndEvent):
+            out.append(_rcl_node(events, ev))
+        return out
+    if isinstance(first, yaml.MappingStartEvent):
+        items: dict[str, Any] = {}
+        while not isinstance(ev := next(events), yaml.MappingEndEvent):
+            items[str(ev.value)] = _rcl_node(events, next(events))
+        return items
+    raise ValueError(f"unsupported YAML construct {type(first).__name__}")
+
+
+def _rcl_yaml(text: str) -> Any:
+    """A YAML document read with rcl's typing of scalars (not PyYAML's: ``1e-6`` is a number,
+    ``010`` is 8); None for an empty document."""
+    import yaml
+
+    events = iter(yaml.parse(text, Loader=yaml.SafeLoader))
+    value = None
+    for ev in events:
+        if isinstance(ev, yaml.DocumentStartEvent):
+            nxt = next(events)
+            value = None if isinstance(nxt, yaml.DocumentEndEvent) else _rcl_node(events, nxt)
+            break
+    return value
+
+
+def _rcl_render(value: Any) -> str:
+    """A value as YAML that rcl reads back with the same type and value."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        return ".nan" if value != value else ".inf" if value == math.inf else (
+            "-.inf" if value == -math.inf else repr(value))  # fmt: skip
+    if isinstance(value, list):
+        return "[" + ", ".join(_rcl_render(v) for v in value) + "]"
+    import json
+
+    return json.dumps(str(value))  # a double-quoted YAML string
+
+
+def resolve_parameter_args(argv: list[str]) -> tuple[list[str], Path | None]:
+    """``argv`` with every parameter given more than once (in two files, or in a file and a
+    ``-p``) resolved in argument order, the last one winning whatever its type.
+
+    rcl keeps one value slot per type for a parameter, and rclpy reads the bool slot before the
+    integer, double and string ones: ``--params-file F -p arbiter.armed:=0`` (F: ``armed:
+    true``) came out as ``true``, the ``-p`` dropped without a word, and the typed checks
+    never saw it. When a name is repeated, the files and ``-p`` rules are merged here into one
+    parameter file (typed as rcl types them) that replaces them, so the node's one validation
+    sees the value that was given last, from a file or the command line alike. Returns the
+    new arguments and that file (the caller deletes it once rcl has read it), or ``argv``
+    itself and None when nothing is repeated or the arguments cannot be read here (rcl then
+    reports them as usual)."""
+    import tempfile
+
+    from balloon_common.paramfile import flatten, nest
+
+    seen: set[tuple[str, str]] = set()
+    merged: dict[str, dict[str, Any]] = {}
+    kept: list[str] = []
+    repeated = False
+    ros = False
+    i = 0
+    try:
+        while i < len(argv):
+            arg = argv[i]
+            if arg == "--ros-args":
+                ros = True
+            elif arg == "--":
+                ros = False
+            elif ros and arg in ("-p", "--param", "--params-file") and i + 1 < len(argv):
+                value = argv[i + 1]
+                i += 2
+                if arg == "--params-file":
+                    doc = _rcl_yaml(Path(value).read_text(encoding="utf-8")) or {}
+                    pairs = [
+                        (str(node), name, v)
+                        for node, body in doc.items()
+                        for name, v in flatten(body["ros__parameters"] or {}).items()
+                    ]
+                else:
+                    rule, sep, text = value.partition(":=")
+                    if not sep:
+                        raise ValueError(value)
+                    node, _, name = rule.rpartition(":")
+                    pairs = [(node or "/**", name, _rcl_yaml(f"x: {text}")["x"])]
+                for node, name, v in pairs:
+                    repeated |= (node, name) in seen
+                    seen.add((node, name))
+                    merged.setdefault(node, {})[name] = v
+                continue
+            kept.append(arg)
+            i += 1
+    except Exception:  # unreadable: left to rcl, which names the problem
+        return argv, None
+    if not repeated:
+        return argv, None
+    lines = []
+
+    def emit(d: dict[str, Any], indent: str) -> None:
+        for key, v in d.items():
+            if isinstance(v, dict):
+                lines.append(f"{indent}{_rcl_render(key)}:")
+                emit(v, indent + "  ")
+            else:
+                lines.append(f"{indent}{_rcl_render(key)}: {_rcl_render(v)}")
+
+    emit({node: {"ros__parameters": nest(p)} for node, p in merged.items()}, "")
+    fd, name = tempfile.mkstemp(prefix="balloon-params-", suffix=".yaml")
+    with os.fdopen(fd, "w") as f:
+        f.write("\n".join(lines) + "\n")
+    if "--ros-args" not in kept:
+        kept.append("--ros-args")
+    at = kept.index("--ros-args") + 1
+    return [*kept[:at], "--params-file", name, *kept[at:]], Path(name)
+
+
 def run_node(
     factory: Callable[..., Node | list[Node]],
     args: list[str] | None = None,
@@ -521,8 +689,10 @@ def run_node(
     silently, or die with a traceback): a command-line argument outside ``--ros-args ... --``,
     a parameter file or remap that rcl cannot parse, and a node that cannot start because a
     parameter is invalid (ValueError from its core's validation, naming parameter, value and
-    valid range) or its graph never appeared (TimeoutError). ``spin(node) -> code`` replaces
-    ``rclpy.spin`` for nodes that run their own loop (the plant).
+    valid range; rclpy's InvalidParameterTypeException) or its graph never appeared
+    (TimeoutError). A parameter given more than once (file and ``-p``) is resolved by
+    :func:`resolve_parameter_args`: the last one given is the one validated.
+    ``spin(node) -> code`` replaces ``rclpy.spin`` for nodes that run their own loop (the plant).
 
     ``options(extra) -> ns``: a program that takes arguments of its own (chain_node) parses the
     non-ROS arguments with it (an argparse parser exits with code 2 on an error) and gets
@@ -544,7 +714,12 @@ def run_node(
                 file=sys.stderr,
             )
             return 2
-        rclpy.init(args=argv)
+        argv, merged = resolve_parameter_args(argv)
+        try:
+            rclpy.init(args=argv)
+        finally:
+            if merged is not None:
+                merged.unlink()  # rcl has read it
     except Exception as exc:  # rcl: unparsable --params-file, bad remap (RCL*Error)
         if not type(exc).__name__.startswith("RCL"):
             raise
@@ -568,8 +743,10 @@ def run_node(
             code = spin(built)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except (ValueError, TimeoutError) as exc:
-        print(f"{prog}: error: {exc}", file=sys.stderr)
+    except (ValueError, TimeoutError, InvalidParameterTypeException) as exc:
+        # InvalidParameterTypeException: a value of the wrong type for a parameter declared
+        # with a fixed type (rclpy's one-line message names parameter, value and type)
+        print(f"{prog}: error: {str(exc).splitlines()[0]}", file=sys.stderr)
         code = 2
     finally:
         nodes = [] if built is None else built if isinstance(built, list) else [built]

@@ -57,6 +57,7 @@ from balloon_common.cdr import header_stamp_ns
 __all__ = ["Recorder", "main"]
 
 EXIT_EXISTS = 2
+EXIT_BAD_INPUT = 2  # the exit code of every node and tool for bad input
 DECISION_TOPICS = ("/drop/release", "/plant/release_truth")
 #: TRANSIENT_LOCAL by contract too (balloon_common.qos.OUTPUT_QOS): the flight software's outputs
 LATCHED_TOPICS = (
@@ -307,6 +308,9 @@ class Recorder:
             raise ValueError(
                 f"progress_period = {self.progress_period!r} s out of range: valid [0.0, 3600.0] s"
             )
+        from balloon_common.node_util import refuse_unknown_parameters
+
+        refuse_unknown_parameters(node)  # a misspelt name would record with the default
         self.output = Path(output or out)
         self.storage = (storage or sto).lower()
         if self.storage not in ("mcap", "sqlite3"):
@@ -547,6 +551,7 @@ def _parse_args(argv: list[str]) -> argparse.Namespace:
 
 def main(args: list[str] | None = None) -> int:
     import rclpy
+    from rclpy.exceptions import InvalidParameterTypeException
     from rclpy.signals import SignalHandlerOptions
     from rclpy.utilities import remove_ros_args
 
@@ -557,8 +562,20 @@ def main(args: list[str] | None = None) -> int:
     def _on_signal(signum: int, _frame: Any) -> None:
         stop.set()
 
+    from balloon_common.node_util import resolve_parameter_args
+
+    argv, merged = resolve_parameter_args(argv)
     # Our own handlers: rclpy's would shut the context down before we drained it.
-    rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
+    except Exception as exc:  # rcl: unparsable --params-file, bad remap (RCL*Error)
+        if not type(exc).__name__.startswith("RCL"):
+            raise
+        print(f"recorder_node: error: {str(exc).splitlines()[0]}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    finally:
+        if merged is not None:
+            merged.unlink()
     signal.signal(signal.SIGINT, _on_signal)
     signal.signal(signal.SIGTERM, _on_signal)
     import gc
@@ -582,9 +599,10 @@ def main(args: list[str] | None = None) -> int:
                 f"recorder_node: bag {exc.args[0]} exists already, not overwriting", file=sys.stderr
             )
             return EXIT_EXISTS
-        except ValueError as exc:
+        except (ValueError, InvalidParameterTypeException) as exc:
             node.get_logger().error(str(exc))
-            return 1
+            print(f"recorder_node: error: {str(exc).splitlines()[0]}", file=sys.stderr)
+            return EXIT_BAD_INPUT
         executor.add_node(node)
         gc.freeze()  # start-up objects: out of the collector's scans
         while not stop.is_set():
