@@ -20,7 +20,8 @@
 #   --stop-on-release      end the flight at the arbiter's release (lock-step: the plant then
 #                          keeps within a tick of the arbiter, and stops a tick or two after it)
 #   --rt-priority N        run plant, sensor and controller nodes SCHED_FIFO at priority N (1-99;
-#                          needs CAP_SYS_NICE; 0 = the normal scheduler): the control chain of a
+#                          needs CAP_SYS_NICE; 0 = the normal scheduler; each node raises itself
+#                          once built, BLAS pinned to one thread): the control chain of a
 #                          --realtime run then keeps its latency on a loaded machine, as on a
 #                          flight computer. Default: lock-step 10 where permitted (else 0: the
 #                          run says so), --realtime 0. Lock-step results do not depend on it, the
@@ -152,8 +153,11 @@ start_node() {
   exe="$(exe_of "$name")" || die "unknown node '$name' in nodes.txt"
   [ -x "$exe" ] || die "node executable $exe is missing: run scripts/setup.sh"
   local prio=()
+  # real-time: the node raises itself to SCHED_FIFO once built (start-up work on the normal
+  # scheduler), with its BLAS thread pools pinned to one thread (they spin-wait under FIFO)
   case "$name" in
-    plant|sensors|star_tracker|encoder|imu|controller) [ -n "$RTPRIO" ] && prio=(chrt -f "$RTPRIO") ;;
+    plant|sensors|star_tracker|encoder|imu|controller)
+      [ -n "$RTPRIO" ] && prio=(env "BALLOON_RT_PRIORITY=$RTPRIO" OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1) ;;
   esac
   # own process group (setsid) so that a signal reaches the node and nothing else
   if [ "$name" = plant ] && [ "$COMPOSED" = 1 ]; then

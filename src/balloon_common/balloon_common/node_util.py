@@ -27,6 +27,7 @@ __all__ = [
     "IdleGc",
     "LeanExecutor",
     "drop_sim_clock",
+    "enter_realtime",
     "intra_process_enabled",
     "refuse_unknown_parameters",
     "resolve_parameter_args",
@@ -676,6 +677,62 @@ def resolve_parameter_args(argv: list[str]) -> tuple[list[str], Path | None]:
     return [*kept[:at], "--params-file", name, *kept[at:]], Path(name)
 
 
+def _check_realtime_start() -> None:
+    """Refuse a node started real-time with its BLAS thread pools free (ValueError).
+
+    OpenBLAS workers spin-wait for work; under SCHED_FIFO they and the thread that waits for
+    them starve each other (two SIL runs started together never reached READY: scipy ``expm``
+    in the plant's start-up, load 40). Real-time is entered by :func:`enter_realtime`."""
+    if os.sched_getscheduler(0) in (os.SCHED_FIFO, os.SCHED_RR) and not _blas_pinned():
+        raise ValueError(
+            "started under a real-time scheduler with BLAS thread pools free: set "
+            "OPENBLAS_NUM_THREADS=1 and BALLOON_RT_PRIORITY=N instead of chrt (scripts/sil.sh "
+            "--rt-priority N does)"
+        )
+
+
+def _blas_pinned() -> bool:
+    return all(os.environ.get(v) == "1" for v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS"))
+
+
+def enter_realtime(prog: str = "node") -> int:
+    """Raise every thread of this process to SCHED_FIFO at priority ``BALLOON_RT_PRIORITY``
+    (1-99; unset or 0: stay on the normal scheduler); the priority, or 0.
+
+    Called by :func:`run_node` once the node is built, so that start-up work (imports, gains
+    design, the plant's ``expm``) runs on the normal scheduler. Needs the BLAS thread pools
+    pinned to one thread (``OPENBLAS_NUM_THREADS=1``, ``OMP_NUM_THREADS=1``: set before the
+    libraries load, i.e. in the environment): ValueError otherwise, and when not permitted.
+    Threads started later (DDS) inherit the policy of the thread that starts them."""
+    text = os.environ.get("BALLOON_RT_PRIORITY", "").strip()
+    if text in ("", "0"):
+        return 0
+    if not text.isdigit() or not 1 <= int(text) <= 99:
+        raise ValueError(f"BALLOON_RT_PRIORITY = {text!r}: must be an integer in [0, 99]")
+    if not _blas_pinned():
+        raise ValueError(
+            f"BALLOON_RT_PRIORITY = {text}: needs OPENBLAS_NUM_THREADS=1 and OMP_NUM_THREADS=1 "
+            "in the environment (BLAS thread pools spin-wait under SCHED_FIFO)"
+        )
+    param = os.sched_param(int(text))
+    # said before it is done: a watcher that sees SCHED_FIFO finds the line already written
+    print(f"{prog}: start-up done: SCHED_FIFO {text}", file=sys.stderr, flush=True)
+    done: set[str] = set()
+    while todo := set(os.listdir("/proc/self/task")) - done:  # until no thread is new
+        for tid in todo:
+            try:
+                os.sched_setscheduler(int(tid), os.SCHED_FIFO, param)
+            except ProcessLookupError:
+                pass  # the thread ended
+            except PermissionError:
+                raise ValueError(
+                    f"BALLOON_RT_PRIORITY = {text}: SCHED_FIFO not permitted here "
+                    "(needs CAP_SYS_NICE)"
+                ) from None
+        done |= todo
+    return int(text)
+
+
 def run_node(
     factory: Callable[..., Node | list[Node]],
     args: list[str] | None = None,
@@ -693,6 +750,7 @@ def run_node(
     (TimeoutError). A parameter given more than once (file and ``-p``) is resolved by
     :func:`resolve_parameter_args`: the last one given is the one validated.
     ``spin(node) -> code`` replaces ``rclpy.spin`` for nodes that run their own loop (the plant).
+    Real-time (``BALLOON_RT_PRIORITY``) is entered once the node is built (:func:`enter_realtime`).
 
     ``options(extra) -> ns``: a program that takes arguments of its own (chain_node) parses the
     non-ROS arguments with it (an argparse parser exits with code 2 on an error) and gets
@@ -729,9 +787,11 @@ def run_node(
     code = 0
     profiler = _profiler()
     try:
+        _check_realtime_start()
         built = factory() if options is None else factory(ns)
         # start-up garbage (imports, gains design) is never freed: keep it out of the GC's scans
         gc.freeze()
+        enter_realtime(prog)
         if profiler is not None:
             profiler.enable()
         if spin is None:
