@@ -4,7 +4,7 @@
 #
 # Usage: scripts/sil.sh [options]
 #   --scenario NAME|FILE   scenario (default: nominal; see `balloon simulate --help`)
-#   --duration S           sim seconds to fly (default: the scenario's, else 300)
+#   --duration S           sim seconds to fly, > 0 (default: the scenario's, else 300)
 #   --seed N               master seed of every random generator (default 1)
 #   --params FILE          plant parameter file (ROS 2 YAML) overriding the defaults
 #   --damper|--no-damper   fit the ball damper or not (default: the scenario's)
@@ -31,7 +31,9 @@
 #                          never runs more than 0.25 s (recorder) / 2 s (arbiter) of sim time
 #                          ahead of them (plant parameters recorder_max_lag, arbiter_max_lag)
 #   --out DIR              run directory (default runs/<scenario>-s<seed>-<UTC time>)
-#   --domain-id N          ROS_DOMAIN_ID (default: a free one, held with a lock file)
+#   --domain-id N          ROS_DOMAIN_ID (default: a free one in [20, 120]); either way held with
+#                          a lock file for the run (refused when another run holds it). Traffic
+#                          stays on this host (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST unless set)
 #   --no-analysis          skip `balloon analyze` at the end
 #   -h, --help             this text
 # Writes DIR/ with bag/ (rosbag2, MCAP), logs/<node>.log (--composed: logs/chain.log, which the
@@ -73,9 +75,14 @@ while [ $# -gt 0 ]; do
   esac
 done
 [[ "$SEED" =~ ^[0-9]+$ ]] || die "--seed must be a non-negative integer, got '$SEED'"
-[ -z "$DURATION" ] || [[ "$DURATION" =~ ^[0-9]+([.][0-9]+)?$ ]] || die "--duration must be a positive number of seconds, got '$DURATION'"
+[ -z "$DURATION" ] || { [[ "$DURATION" =~ ^[0-9]+([.][0-9]+)?$ ]] && [[ "$DURATION" =~ [1-9] ]]; } || die "--duration must be a positive number of seconds, got '$DURATION'"
 [ -z "$DOMAIN" ] || { [[ "$DOMAIN" =~ ^[0-9]+$ ]] && [ "$DOMAIN" -le 232 ]; } || die "--domain-id must be an integer in [0, 232], got '$DOMAIN'"
 [ -z "$PARAMS" ] || [ -f "$PARAMS" ] || die "--params: no such file '$PARAMS'"
+# relative paths are the caller's (the script works from the repository root)
+abs() { case "$1" in /*) printf '%s' "$1" ;; *) printf '%s/%s' "$PWD" "$1" ;; esac; }
+[ -z "$PARAMS" ] || PARAMS="$(abs "$PARAMS")"
+[ -z "$OUT" ] || OUT="$(abs "$OUT")"
+case "$SCENARIO" in */*|*.yaml|*.yml) SCENARIO="$(abs "$SCENARIO")" ;; esac
 RTNOTE=""
 if [ -n "$RTPRIO" ]; then
   { [[ "$RTPRIO" =~ ^[0-9]+$ ]] && [ "$RTPRIO" -le 99 ]; } || die "--rt-priority must be an integer in [0, 99], got '$RTPRIO'"
@@ -95,14 +102,12 @@ set +u  # colcon's setup scripts read unset variables
 set -u
 command -v balloon >/dev/null || die "'balloon' is not on PATH: run scripts/setup.sh (it builds the workspace)"
 
-scen_tag="$(basename "${SCENARIO%.yaml}")"
-OUT="${OUT:-runs/${scen_tag}-s${SEED}-$(date -u +%Y%m%dT%H%M%SZ)}"
-[ -e "$OUT/bag" ] && die "$OUT/bag already exists: refusing to overwrite a recorded flight (choose another --out)"
-mkdir -p "$OUT/logs" "$OUT/params" || die "cannot create $OUT"
-OUT="$(cd "$OUT" && pwd)"
-
 # --- a free ROS domain, held with a lock for the life of this script ---------------------------
-if [ -z "$DOMAIN" ]; then
+# (an explicit --domain-id takes the same lock: two runs in one domain would record each other)
+if [ -n "$DOMAIN" ]; then
+  exec 9>"/tmp/balloon-ros-domain-$DOMAIN.lock" || die "cannot open /tmp/balloon-ros-domain-$DOMAIN.lock"
+  flock -n 9 || die "--domain-id $DOMAIN: ROS domain $DOMAIN is in use by another run on this machine (lock /tmp/balloon-ros-domain-$DOMAIN.lock); choose another or leave it out"
+else
   for d in $(seq 20 120); do
     exec 9>"/tmp/balloon-ros-domain-$d.lock"
     if flock -n 9; then DOMAIN=$d; break; fi
@@ -111,6 +116,21 @@ if [ -z "$DOMAIN" ]; then
   [ -n "$DOMAIN" ] || die "no free ROS domain id in [20, 120] (too many runs on this machine?)"
 fi
 export ROS_DOMAIN_ID="$DOMAIN"
+# SIL traffic stays on this host unless the caller says otherwise
+export ROS_AUTOMATIC_DISCOVERY_RANGE="${ROS_AUTOMATIC_DISCOVERY_RANGE:-LOCALHOST}"
+scen_tag="$(basename "${SCENARIO%.yaml}")"
+OUT="${OUT:-runs/${scen_tag}-s${SEED}-$(date -u +%Y%m%dT%H%M%SZ)}"
+[ -e "$OUT/bag" ] && die "$OUT/bag already exists: refusing to overwrite a recorded flight (choose another --out)"
+mkdir -p "$OUT/logs" "$OUT/params" 2>/dev/null && [ -w "$OUT/logs" ] && touch "$OUT/logs/.w" 2>/dev/null \
+  || die "--out $OUT: cannot write there (read-only, no permission or no space)"
+rm -f "$OUT/logs/.w"
+OUT="$(cd "$OUT" && pwd)"
+# results beside no bag are stale (an earlier run's): never left to pass for this run's
+rm -rf "$OUT/metrics.json" "$OUT/report" "$OUT/status.txt"
+# status.txt: why the run ended, for `balloon analyze` of a cut-short bag ("flying": this
+# script was killed); written beside, then renamed
+status() { printf '%s\n' "$*" > "$OUT/.status.part" 2>/dev/null && mv "$OUT/.status.part" "$OUT/status.txt"; }
+
 export ROS_LOG_DIR="$OUT/logs/ros"
 export PYTHONUNBUFFERED=1
 
@@ -214,15 +234,30 @@ stop_all() {  # plant first (no new data), then consumers, the recorder last (it
   for n in plant sensors star_tracker encoder imu controller arbiter; do stop_node "$n" INT 10 || true; done
   stop_node recorder INT 30 || true
 }
-on_signal() {
-  echo "sil.sh: interrupted: stopping every node (the bag is closed properly)" >&2
+on_signal() {  # SIGINT/SIGTERM (exit 130), SIGHUP (129: terminal closed), SIGQUIT (131)
+  trap '' INT TERM HUP QUIT  # one stop, even when the terminal sends more
+  echo "sil.sh: interrupted (SIG$1): stopping every node (the bag is closed properly)" >&2
+  status "interrupted by SIG$1"
   stop_all
   echo "sil.sh: partial run left in $OUT" >&2
-  exit 130
+  case "$1" in HUP) exit 129 ;; QUIT) exit 131 ;; *) exit 130 ;; esac
 }
-trap on_signal INT TERM
-trap 'for p in "${PID[@]}"; do kill -KILL -- "-$p" 2>/dev/null; done' EXIT
+for s in INT TERM HUP QUIT; do trap "on_signal $s" "$s"; done
+trap '' PIPE  # a closed terminal or pipe: writes fail, the run still stops in order
+on_exit() {  # what is still running at exit: SIGINT first (the recorder closes its bag), then KILL
+  local p t0=$SECONDS
+  rm -f "${OUT:-/nonexistent}/.metrics.json.part"
+  for p in "${PID[@]}"; do kill -INT -- "-$p" 2>/dev/null; done
+  for p in "${PID[@]}"; do
+    while kill -0 "$p" 2>/dev/null && [ $((SECONDS - t0)) -lt 10 ]; do sleep 0.05; done
+    kill -KILL -- "-$p" 2>/dev/null
+  done
+}
+trap on_exit EXIT
+# the nodes die with this script, even by SIGKILL (balloon_common.supervise)
+export BALLOON_SUPERVISOR_PID=$$
 
+status "flying: the run did not end (sil.sh killed?)"
 echo "sil.sh: run directory $OUT (ROS_DOMAIN_ID=$ROS_DOMAIN_ID, scenario $SCENARIO, seed $SEED)"
 [ -n "$RTNOTE" ] && echo "sil.sh: $RTNOTE"
 t_start=$SECONDS
@@ -247,30 +282,57 @@ while kill -0 "${PID[plant]}" 2>/dev/null; do
   done
   sleep 0.2
 done
+FOREIGN=0
+foreign() {  # exit code 3 of a node: another flight's (or a tool's) publisher on its inputs
+  [ "$FOREIGN" = 1 ] && return
+  FOREIGN=1
+  status "foreign publisher: not this run's messages alone"
+  echo "sil.sh: FOREIGN PUBLISHER ($1): $(grep -ho 'error: /.* publishers where .*' "$OUT/logs/$1.log" | tail -n 1 | cut -c8-)" >&2
+  echo "sil.sh: this run received messages that are not its own: no analysis, not a result" >&2
+}
 if [ -n "$failed" ]; then
-  echo "sil.sh: node '$failed' exited during the run; its log:" >&2
-  tail -n 20 "$OUT/logs/$failed.log" >&2
+  wait "${PID[$failed]}"; failed_rc=$?; unset "PID[$failed]"
+  cause="$(grep -ho 'error: .*' "$OUT/logs/$failed.log" | tail -n 1 | cut -c8-)"
+  status "node '$failed' exited during the run${cause:+: $cause}"
+  if [ "$failed_rc" = 3 ]; then foreign "$failed"
+  elif [ -n "$cause" ]; then echo "sil.sh: node '$failed' exited during the run: $cause" >&2
+  else
+    echo "sil.sh: node '$failed' exited during the run; its log:" >&2
+    tail -n 20 "$OUT/logs/$failed.log" >&2
+  fi
   stop_all
   exit 1
 fi
 wait "${PID[plant]}"; plant_rc=$?; unset "PID[plant]"
 rc=0
-[ "$plant_rc" = 0 ] || { echo "sil.sh: plant exited with $plant_rc; see $OUT/logs/plant.log" >&2; rc=1; }
+if [ "$plant_rc" = 3 ]; then foreign plant; ANALYSIS=0 rc=1
+elif [ "$plant_rc" != 0 ]; then echo "sil.sh: plant exited with $plant_rc; see $OUT/logs/plant.log" >&2; rc=1
+fi
+if [ "$plant_rc" = 0 ]; then status "complete"
+else status "plant exited with $plant_rc: $(grep -ho 'error: .*' "$OUT/logs/plant.log" | tail -n 1 | cut -c8-)"
+fi
 for n in sensors star_tracker encoder imu controller arbiter; do
   # the flight is over and these nodes hold no data: one that does not stop on SIGINT is killed
   # (stop_node) and reported, but the run stands; the recorder must close its bag cleanly.
   stop_node "$n" INT 10 || echo "sil.sh: warning: node '$n' did not stop on SIGINT within 10 s (killed after the flight; see $OUT/logs/$n.log)" >&2
 done
-stop_node recorder INT 30 || { echo "sil.sh: recorder did not close the bag cleanly" >&2; rc=1; }
+stop_node recorder INT 30; rec_rc=$?
+if [ "$rec_rc" = 3 ]; then foreign recorder; ANALYSIS=0 rc=1
+elif [ "$rec_rc" != 0 ]; then echo "sil.sh: recorder did not close the bag cleanly" >&2; rc=1
+fi
 echo "sil.sh: flight finished in $((SECONDS - t_start)) s wall: $(grep -ho 'DONE:.*' "$OUT/logs/plant.log" | tail -n 1)"
 paced="$(grep -ho 'lock-step pacing: .*' "$OUT/logs/plant.log" | tail -n 1)"
 [ -z "$paced" ] || echo "sil.sh: $paced"
 
 if [ "$ANALYSIS" = 1 ]; then
-  if balloon analyze "$OUT/bag" --out "$OUT/report" --json > "$OUT/metrics.json" 2> "$OUT/logs/analysis.log"; then
+  # metrics.json appears complete or not at all (written beside, then renamed)
+  if balloon analyze "$OUT/bag" --out "$OUT/report" --json > "$OUT/.metrics.json.part" 2> "$OUT/logs/analysis.log" \
+      && mv "$OUT/.metrics.json.part" "$OUT/metrics.json"; then
     echo "sil.sh: report: $OUT/report/report.html (metrics: $OUT/metrics.json)"
   else
-    echo "sil.sh: analysis failed; see $OUT/logs/analysis.log" >&2
+    rm -f "$OUT/.metrics.json.part"
+    why="$(grep -v '^\s*$' "$OUT/logs/analysis.log" 2>/dev/null | tail -n 1)"
+    echo "sil.sh: analysis failed: ${why:-no space left to write the metrics?}; see $OUT/logs/analysis.log" >&2
     rc=1
   fi
 fi

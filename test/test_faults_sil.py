@@ -247,8 +247,10 @@ class _Graph:
 def test_controller_restart_in_lockstep_is_a_fail_stop(tmp_path, ros_domain):
     """Specification (docs/faults.md): in lock-step a controller restart cannot resume (the
     command for the pending tick and the estimator state are lost; the run could no longer equal
-    the in-process run), so the run must fail-stop: the plant names the silent
-    /actuator/command within ``command_timeout`` and exits 3; the other nodes stop on SIGINT; the
+    the in-process run), so the run must fail-stop: the plant exits 3 naming the second
+    /actuator/command publisher (the restarted controller beside its predecessor, still in the
+    DDS graph) or, when it comes up later, the silent /actuator/command within
+    ``command_timeout``; the other nodes stop on SIGINT; the
     recorder closes a complete bag. This test kills the controller (SIGKILL), restarts it with the
     same parameters at once, and checks exactly that."""
     run = tmp_path / "run"
@@ -275,7 +277,9 @@ def test_controller_restart_in_lockstep_is_a_fail_stop(tmp_path, ros_domain):
         g.kill_all()
     plant_log = g.logs["plant"].read_text()
     assert rc_plant == 3, plant_log[-2000:]
-    assert "/actuator/command" in plant_log and "controller is silent" in plant_log
+    assert "/actuator/command" in plant_log and (
+        "controller is silent" in plant_log or "/actuator/command has 2 publishers" in plant_log
+    ), plant_log[-2000:]
     print(
         f"plant exited {t_plant:.1f} s after the kill (command_timeout 10 s); restarted "
         f"controller READY after {t_ready} s"

@@ -86,6 +86,8 @@ def test_sil_run_records_every_topic_at_its_rate_without_loss(sil_run):
         expected = rate * DURATION + 1 if rate >= 20 else rate * DURATION
         assert abs(n - expected) <= 1, (topic, n, expected)
     metrics = json.loads((out / "metrics.json").read_text())
+    # a complete run is not reported as cut short
+    assert "cut_short" not in metrics and (out / "status.txt").read_text() == "complete\n"
     # the arbiter (outside the lock-step loop) judged every tick from t = 0
     assert metrics["window_arbiter"]["first_status_after_first_estimate_s"] == 0.0
     assert "joined late" not in (out / "logs" / "arbiter.log").read_text()

@@ -24,8 +24,12 @@ from rclpy.type_support import check_for_type_support
 from rclpy.utilities import timeout_sec_to_nsec
 
 __all__ = [
+    "EXIT_FOREIGN",
+    "RESTART_GRACE",
+    "ForeignPublisher",
     "IdleGc",
     "LeanExecutor",
+    "PublisherGuard",
     "drop_sim_clock",
     "enter_realtime",
     "intra_process_enabled",
@@ -357,6 +361,8 @@ class LeanExecutor(Executor):
         ready = ws.get_ready_entities("subscription")
         if ready:
             for ptr, handle, msg_type, raw, callback, message_only in self._subs:
+                if self._dirty:  # a callback replaced entities (a re-subscription): this
+                    break  # entry may be destroyed; what is ready is taken after the rebuild
                 if ptr not in ready:
                     continue
                 while (taken := handle.take_message(msg_type, raw)) is not None:
@@ -466,6 +472,62 @@ class IdleGc:
     def close(self) -> None:
         if self._was_enabled:
             gc.enable()
+
+
+EXIT_FOREIGN = 3  # a node's exit code when its control path has a foreign publisher
+
+
+class ForeignPublisher(RuntimeError):
+    """A topic of the control path has more publishers than the graph has: another flight or
+    a tool in this ROS domain. The node stops (:func:`run_node`: one line, exit code 3)."""
+
+
+RESTART_GRACE = 25.0  # [s wall] a restarted predecessor's endpoints leave the graph by then
+
+
+class PublisherGuard:
+    """Checks that each subscribed topic of the control path has no more publishers than the
+    graph gives it; else raises :class:`ForeignPublisher` naming every publisher.
+
+    Checked every ``period`` wall seconds (a steady timer of ``node``: a graph query per
+    topic, no work per message). A topic may be over its limit for ``grace`` wall seconds
+    (real-time nodes, which resume after a restart: a node killed and restarted leaves its
+    predecessor's endpoints in the DDS graph until their lease expires, 20 s with Fast DDS's
+    defaults; :data:`RESTART_GRACE`); lock-step nodes, which never resume, take 0.
+    :meth:`check` with ``strict`` topics, before an irreversible act (the plant's release),
+    refuses at once. Two flights in one ROS domain
+    have publishers of the same names: the message lists their node names and endpoint GUIDs,
+    and the domain."""
+
+    def __init__(
+        self, node: Node, limits: dict[str, int], *, grace: float = 0.0, period: float = 0.5
+    ) -> None:
+        from rclpy.clock import Clock, ClockType
+
+        self.node, self.limits, self.grace = node, dict(limits), grace
+        self._over_since: dict[str, float] = {}  # topic -> monotonic time it went over
+        node.create_timer(period, self.check, clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def check(self, strict: tuple[str, ...] = ()) -> None:
+        node, now = self.node, time.monotonic()
+        for topic, most in self.limits.items():
+            over = node.count_publishers(topic) > most  # cheap; the details only when over
+            pubs = node.get_publishers_info_by_topic(topic) if over else []
+            if len(pubs) <= most:
+                self._over_since.pop(topic, None)
+                continue
+            since = self._over_since.setdefault(topic, now)
+            if topic not in strict and now - since < self.grace:
+                continue
+            names = ", ".join(
+                f"{p.node_namespace.rstrip('/')}/{p.node_name} [{bytes(p.endpoint_gid).hex()}]"
+                for p in pubs
+            )
+            raise ForeignPublisher(
+                f"{topic} has {len(pubs)} publishers where the graph has {most}: {names} "
+                f"(for {now - since:.1f} s); another flight or tool is in ROS domain "
+                f"{node.context.get_domain_id()}: stopping (no release)"
+            )
 
 
 def sec_nsec(t: float) -> tuple[int, int]:
@@ -759,6 +821,9 @@ def run_node(
     """
     from rclpy.utilities import remove_ros_args
 
+    from balloon_common.supervise import die_with_supervisor
+
+    die_with_supervisor()  # SIGINT when scripts/sil.sh dies, even by SIGKILL
     argv = list(sys.argv if args is None else args)
     prog = Path(argv[0]).name if argv else "node"
     try:
@@ -803,6 +868,9 @@ def run_node(
             code = spin(built)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except ForeignPublisher as exc:
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        code = EXIT_FOREIGN
     except (ValueError, TimeoutError, InvalidParameterTypeException) as exc:
         # InvalidParameterTypeException: a value of the wrong type for a parameter declared
         # with a fixed type (rclpy's one-line message names parameter, value and type)

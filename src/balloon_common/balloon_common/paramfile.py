@@ -15,7 +15,7 @@ from typing import Any
 
 import yaml
 
-__all__ = ["flatten", "load_yaml", "nest", "read_param_file"]
+__all__ = ["flatten", "load_yaml", "load_yaml_file", "nest", "read_param_file"]
 
 #: libyaml's parser when PyYAML has it (about 10x faster on our files; the same safe
 #: constructor and resolver as ``yaml.SafeLoader``, so the same values and types).
@@ -54,6 +54,24 @@ def nest(flat: Mapping[str, Any]) -> dict[str, Any]:
     return out
 
 
+def load_yaml_file(path: str | Path, what: str) -> Any:
+    """The YAML document of a file; ``ValueError`` with one line naming ``what``, the file and,
+    for broken YAML, the line and column."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        why = getattr(exc, "strerror", None) or str(exc)
+        raise ValueError(f"{what} {p}: cannot be read ({why})") from exc
+    try:
+        return load_yaml(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+        raise ValueError(f"{what} {p}: not valid YAML{where}: {problem}") from exc
+
+
 def read_param_file(
     path: str | Path, what: str = "parameter file", *, allow_plain: bool = False
 ) -> dict[str, Any]:
@@ -65,17 +83,7 @@ def read_param_file(
     and column.
     """
     p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ValueError(f"{what} {p}: cannot be read ({exc.strerror})") from exc
-    try:
-        doc = load_yaml(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
-        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
-        raise ValueError(f"{what} {p}: not valid YAML{where}: {problem}") from exc
+    doc = load_yaml_file(p, what)
     if doc is None:
         doc = {}
     if not isinstance(doc, dict):

@@ -15,7 +15,7 @@ import numpy as np
 from rclpy.node import Node
 
 from balloon_common import topics
-from balloon_common.node_util import run_node, sec_to_stamp
+from balloon_common.node_util import RESTART_GRACE, PublisherGuard, run_node, sec_to_stamp
 from balloon_common.qos import DECISION_QOS, FOLLOWER_QOS, OUTPUT_QOS
 from balloon_msgs.msg import ControllerStatus, DropStatus, EstimatorState, Progress, ReleaseCommand
 
@@ -97,6 +97,11 @@ class ArbiterNode(Node):
         self.create_subscription(
             ControllerStatus, topics.CONTROLLER_STATUS, self._on_status, OUTPUT_QOS
         )
+        self.guard = PublisherGuard(
+            self,
+            {topics.ESTIMATOR_STATE: 1, topics.CONTROLLER_STATUS: 1},
+            grace=0.0 if own["lockstep"] else RESTART_GRACE,
+        )
         self.get_logger().info(
             f"READY: arbiter_node: gains {gains.gains_id}, dwell "
             f"{cfg.arbiter.dwell_s} s, k_sigma {cfg.arbiter.k_sigma}"
@@ -125,6 +130,7 @@ class ArbiterNode(Node):
             if self.arb.status_due(t):
                 self._publish_status(st)
             if rel is not None:
+                self.guard.check()  # judged on another flight's estimates: no release
                 r = ReleaseCommand()
                 r.header.stamp = sec_to_stamp(rel.t)
                 r.seq = 0

@@ -36,7 +36,13 @@ from sensor_msgs.msg import Imu
 
 from balloon_common import topics
 from balloon_common.cdr import WriterCache
-from balloon_common.node_util import run_node, sec_nsec, sec_to_stamp
+from balloon_common.node_util import (
+    RESTART_GRACE,
+    PublisherGuard,
+    run_node,
+    sec_nsec,
+    sec_to_stamp,
+)
 from balloon_common.qos import DATA_QOS, OUTPUT_QOS
 from balloon_msgs.msg import (
     ActuatorCommand,
@@ -271,6 +277,11 @@ class ControllerNode(Node):
         self.create_subscription(ActuatorState, topics.ACTUATOR_STATE, self._on_act, DATA_QOS)
         if self.perfect:
             self.create_subscription(PlantState, topics.PLANT_STATE, self._on_truth, DATA_QOS)
+        limits = {topic: 1 for topic in self._inputs} | {topics.ACTUATOR_STATE: 1}
+        limits[topics.SENSOR_SYNC] = max(1, len(self.sensor_nodes))
+        if self.perfect:
+            limits[topics.PLANT_STATE] = 1
+        self.guard = PublisherGuard(self, limits, grace=0.0 if self.lockstep else RESTART_GRACE)
         self.wait_since: float | None = None  # wall time the oldest pending tick started waiting
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         if not self.lockstep:

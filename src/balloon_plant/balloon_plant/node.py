@@ -37,8 +37,10 @@ from rosgraph_msgs.msg import Clock
 from balloon_common import topics
 from balloon_common.cdr import WriterCache, checked_writer, header_stamp_ns
 from balloon_common.node_util import (
+    RESTART_GRACE,
     IdleGc,
     LeanExecutor,
+    PublisherGuard,
     intra_process_enabled,
     refuse_unknown_parameters,
     run_node,
@@ -229,6 +231,12 @@ class PlantNode(Node):
         self.create_subscription(
             ReleaseCommand, topics.DROP_RELEASE, self._on_release, DECISION_QOS
         )
+        # one controller and one arbiter: a second one is another flight in this domain
+        self.guard = PublisherGuard(
+            self,
+            {topics.ACTUATOR_COMMAND: 1, topics.DROP_RELEASE: 1},
+            grace=RESTART_GRACE if node["realtime"] else 0.0,  # real time resumes a restart
+        )
         # lock-step pacing with the nodes outside the loop (see the module docstring)
         self._followers: dict[str, tuple[object, int]] = {}  # topic -> (subscription, lag ns)
         self.progress: dict[str, int] = {}  # follower topic -> newest stamp [ns sim]
@@ -297,6 +305,7 @@ class PlantNode(Node):
         return None
 
     def _on_release(self, msg: ReleaseCommand) -> None:
+        self.guard.check(strict=(topics.DROP_RELEASE,))  # a foreign arbiter's: the run stops
         if self.release_done:
             self.get_logger().warn("second release command ignored (the capsule is gone)")
             return

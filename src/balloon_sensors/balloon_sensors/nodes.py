@@ -42,7 +42,13 @@ from sensor_msgs.msg import MagneticField
 
 from balloon_common import topics
 from balloon_common.cdr import checked_writer
-from balloon_common.node_util import drop_sim_clock, run_node, sec_nsec, sec_to_stamp
+from balloon_common.node_util import (
+    PublisherGuard,
+    drop_sim_clock,
+    run_node,
+    sec_nsec,
+    sec_to_stamp,
+)
 from balloon_common.qos import DATA_QOS
 from balloon_msgs.msg import Encoder, SensorSync, SensorTruth, StarTracker
 
@@ -171,6 +177,7 @@ class _SensorShell(Node):
         tmpl.published = [0] * len(self.topics)
         self._w_sync = checked_writer(tmpl, self.get_logger().warn)
         self.create_subscription(SensorTruth, topics.SENSOR_TRUTH, self._on_truth, DATA_QOS)
+        self.guard = PublisherGuard(self, {topics.SENSOR_TRUTH: 1})  # one plant
         self._ready()
 
     @property

@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -517,6 +518,14 @@ def analyze(bag_path: str | Path, out_dir: str | Path | None = None) -> dict[str
     t_read = time.perf_counter() - t0
     metrics = compute_metrics(data)
     series = metrics.pop("_series")
+    cut = cut_short(bag_path, data)
+    if cut is not None:  # a complete run's metrics have no such key
+        metrics["cut_short"] = cut
+        metrics["problems"].insert(
+            0,
+            f"cut short: the flight ends at {cut['end_s']:.2f} s of the {cut['planned_s']:g} s "
+            f"planned ({cut['why']}): not a complete run",
+        )
     from balloon_tools import report
 
     try:
@@ -525,10 +534,37 @@ def analyze(bag_path: str | Path, out_dir: str | Path | None = None) -> dict[str
         metrics["problems"].append(f"figures failed: {exc!r}")
         metrics["figures"] = {}
     metrics["timing"] = {"read_s": round(t_read, 3), "total_s": round(time.perf_counter() - t0, 3)}
-    (out / "metrics.json").write_text(json.dumps(metrics, indent=2, default=str) + "\n")
+    from balloon_common.atomic import write_text_atomic
+
+    write_text_atomic(out / "metrics.json", json.dumps(metrics, indent=2, default=str) + "\n")
     report.write_html(metrics, out / "report.html")
     metrics["timing"]["total_s"] = round(time.perf_counter() - t0, 3)
     return metrics
+
+
+def cut_short(bag_path: Path, data: Any) -> dict[str, Any] | None:
+    """``{"planned_s", "end_s", "why"}`` when the bag of a ``scripts/sil.sh`` run ends before
+    the flight it planned (``params/run.json`` beside the bag), else None (also for a bag
+    without that file, and for a ``--stop-on-release`` run that released).
+
+    ``why``: the run's ``status.txt`` (sil.sh writes the cause of a stop there; "flying" means
+    sil.sh itself was killed) or, without one, "unknown"."""
+    run_dir = bag_path.parent
+    try:
+        plan = json.loads((run_dir / "params" / "run.json").read_text())
+        planned = float(plan["duration"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    states = data[PLANT_STATE] if PLANT_STATE in data else None
+    end = float(_stamp(states).max()) if states is not None and len(states) else 0.0
+    released = "/drop/release" in data and len(data["/drop/release"]) > 0
+    if end >= planned - 0.011 or (plan.get("stop_on_release") and released):
+        return None
+    try:
+        why = (run_dir / "status.txt").read_text().strip() or "unknown"
+    except OSError:
+        why = "unknown"
+    return {"planned_s": planned, "end_s": round(end, 3), "why": why}
 
 
 # --------------------------------------------------------------------------------------------
@@ -579,7 +615,35 @@ def register(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--out", help="output directory (default: <bag>_analysis)")
     p.add_argument("--json", action="store_true", help="print the metrics as JSON")
     p.set_defaults(func=_run)
+    r = subparsers.add_parser(
+        "repair",
+        help="make a bag whose recorder was killed readable (in place)",
+        description="Repair, in place, a bag left without its summary and metadata by a killed "
+        "recorder: every flushed chunk is kept (a prefix of the flight), the partial tail is "
+        "cut. A complete bag is left alone. Exit code 0, 2 for a path that is not a bag.",
+    )
+    r.add_argument("bag", help="rosbag2 directory (mcap or sqlite3)")
+    r.set_defaults(func=_repair)
     return p
+
+
+def _repair(args: argparse.Namespace) -> int:
+    from .bag import reindex
+
+    try:
+        info = reindex(args.bag)
+    except (OSError, ValueError) as exc:
+        print(f"balloon repair: error: {exc}", file=sys.stderr)
+        return 2
+    if not info["repaired"]:
+        print(f"{args.bag}: complete, nothing to repair")
+    else:
+        chunks = f" in {info['chunks']} chunks" if info.get("chunks") else ""
+        print(
+            f"{args.bag}: repaired: {info['messages']} messages{chunks} kept, "
+            f"{info['dropped_bytes']} bytes of a partial tail dropped"
+        )
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -46,6 +46,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    import signal
+
+    from balloon_common.supervise import die_with_supervisor
+
+    die_with_supervisor(signal.SIGTERM)  # under scripts/sil.sh: no orphan analysis
     parser = build_parser()
     args = parser.parse_args(argv)
     result = args.func(args)

@@ -58,6 +58,13 @@ __all__ = ["Recorder", "main"]
 
 EXIT_EXISTS = 2
 EXIT_BAD_INPUT = 2  # the exit code of every node and tool for bad input
+EXIT_WRITE = 4  # the bag cannot be written (a full disk, lost permission): the run stops
+
+
+class BagWriteError(RuntimeError):
+    """The writer thread failed; the recorder stops at once instead of dropping the flight."""
+
+
 DECISION_TOPICS = ("/drop/release", "/plant/release_truth")
 #: TRANSIENT_LOCAL by contract too (balloon_common.qos.OUTPUT_QOS): the flight software's outputs
 LATCHED_TOPICS = (
@@ -113,6 +120,7 @@ class _BagSink:
         self.errors: list[str] = []
         self._lock = threading.Lock()
         self._stop = threading.Event()
+        self.failed = threading.Event()  # the writer thread hit an error (a full disk)
         self._wake = threading.Event()
         self._thread = threading.Thread(target=self._run, name="bag-writer", daemon=True)
         self._ready = threading.Event()
@@ -120,7 +128,7 @@ class _BagSink:
         self._thread.start()
         self._ready.wait()
         if self.errors:
-            raise RuntimeError(self.errors[0])
+            raise BagWriteError(self.errors[0])
 
     # called from the executor thread ----------------------------------------------------
     def add_topic(self, topic: str, msgtype: str, qos_profiles: list[Any]) -> None:
@@ -225,7 +233,8 @@ class _BagSink:
         try:
             self.writer.open()
         except Exception as exc:
-            self.errors.append(f"cannot open bag {self.path}: {exc}")
+            why = f"{exc.strerror} (errno {exc.errno})" if isinstance(exc, OSError) else repr(exc)
+            self.errors.append(f"cannot open the bag {self.path}: {why}")
             self._ready.set()
             return
         self._ready.set()
@@ -242,8 +251,10 @@ class _BagSink:
             self.writer.close()
             self._closed = True
         except Exception as exc:
-            self.errors.append(f"writer thread: {exc!r}")
-            self.logger.error(f"bag writer failed: {exc!r}")
+            why = f"{exc.strerror} (errno {exc.errno})" if isinstance(exc, OSError) else repr(exc)
+            self.errors.append(f"cannot write the bag {self.path}: {why}")
+            self.logger.error(self.errors[-1])
+            self.failed.set()  # the executor thread stops the recorder: no silent loss
 
     def close(self) -> dict[str, Any]:
         """Stop the writer thread after it wrote everything queued and closed the bag."""
@@ -353,6 +364,16 @@ class Recorder:
 
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.timer = node.create_timer(period, self._on_discovery_timer, clock=self._steady)
+        from balloon_common.node_util import RESTART_GRACE, PublisherGuard
+
+        # the flight's clock and decisions: a second publisher is another flight in the domain
+        # (its messages would be recorded as this flight's); the recorder does not know whether
+        # the run resumes restarted nodes (real time): it allows for their predecessors
+        self.guard = PublisherGuard(
+            node,
+            {topics.CLOCK: 1, topics.ACTUATOR_COMMAND: 1, topics.DROP_RELEASE: 1},
+            grace=RESTART_GRACE,
+        )
         self._discover()
         # "READY" is what scripts/sil.sh waits for in the node's log
         log.info(
@@ -555,6 +576,9 @@ def main(args: list[str] | None = None) -> int:
     from rclpy.signals import SignalHandlerOptions
     from rclpy.utilities import remove_ros_args
 
+    from balloon_common.supervise import die_with_supervisor
+
+    die_with_supervisor()  # SIGINT when scripts/sil.sh dies, even by SIGKILL: the bag is closed
     argv = sys.argv if args is None else args
     opts = _parse_args(remove_ros_args(argv)[1:])
     stop = threading.Event()
@@ -580,7 +604,7 @@ def main(args: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, _on_signal)
     import gc
 
-    from balloon_common.node_util import LeanExecutor
+    from balloon_common.node_util import EXIT_FOREIGN, ForeignPublisher, LeanExecutor
 
     node = rclpy.create_node("recorder")
     # LeanExecutor (balloon_common.node_util): rclpy's SingleThreadedExecutor rebuilt its wait
@@ -607,6 +631,8 @@ def main(args: list[str] | None = None) -> int:
         gc.freeze()  # start-up objects: out of the collector's scans
         while not stop.is_set():
             executor.spin_once(timeout_sec=0.1)
+            if recorder.sink.failed.is_set():
+                raise BagWriteError(recorder.sink.errors[-1])
         # drain: keep taking what DDS already holds until nothing arrived for 0.3 s
         stopped = time.monotonic()
         deadline = stopped + opts.drain_timeout
@@ -615,6 +641,13 @@ def main(args: list[str] | None = None) -> int:
             executor.spin_once(timeout_sec=0.05)
             if time.monotonic() - max(stopped, recorder.last_rx) > 0.3:
                 break
+    except BagWriteError as exc:
+        print(f"recorder_node: error: {exc}", file=sys.stderr)
+        code = EXIT_WRITE
+    except ForeignPublisher as exc:
+        node.get_logger().error(str(exc))
+        print(f"recorder_node: error: {exc}", file=sys.stderr)
+        code = EXIT_FOREIGN
     except Exception as exc:
         node.get_logger().error(f"recorder failed: {exc!r}")
         code = 1
@@ -624,7 +657,7 @@ def main(args: list[str] | None = None) -> int:
                 recorder.close()
             except Exception as exc:
                 node.get_logger().error(f"closing the bag failed: {exc!r}")
-                code = 1
+                code = code or 1
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown()

@@ -223,4 +223,6 @@ def write_html(metrics: dict[str, Any], path: Path) -> None:
             _flat(key, value, rows)
     parts += [f"<tr><td>{html.escape(k)}</td><td>{html.escape(v)}</td></tr>" for k, v in rows]
     parts.append("</table></body></html>")
-    path.write_text("\n".join(parts))
+    from balloon_common.atomic import write_text_atomic
+
+    write_text_atomic(path, "\n".join(parts))

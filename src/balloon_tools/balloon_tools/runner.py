@@ -46,7 +46,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from balloon_common.paramfile import flatten, load_yaml
+from balloon_common.paramfile import flatten, load_yaml_file
 
 __all__ = [
     "Scenario",
@@ -125,7 +125,17 @@ def load_scenario(name_or_path: str | None) -> Scenario:
     if not p.is_file():
         known = sorted(x.stem for x in scenario_dir().glob("*.yaml"))
         raise ValueError(f"scenario {name_or_path!r} not found (known: {known}, or a file path)")
-    doc = load_yaml(p.read_text()) or {}
+    doc = load_yaml_file(p, "scenario")
+    if doc is None:  # an empty file is a mistake, not "the defaults" (that is `nominal`)
+        raise ValueError(f"scenario {p}: the file is empty")
+    if not isinstance(doc, dict):
+        raise ValueError(
+            f"scenario {p}: expected a mapping of scenario keys (plant:, initial:, ...), "
+            f"got {type(doc).__name__} {str(doc)[:40]!r}"
+        )
+    for key in ("plant", "initial", "sensors", "flight_software", "truth"):
+        if not isinstance(doc.get(key) or {}, dict):
+            raise ValueError(f"scenario {p}: {key}: expected a mapping, got {doc[key]!r}")
     allowed = {
         "name",
         "description",
@@ -141,6 +151,10 @@ def load_scenario(name_or_path: str | None) -> Scenario:
     unknown = set(doc) - allowed
     if unknown:
         raise ValueError(f"{p}: unknown scenario keys {sorted(unknown)}; valid: {sorted(allowed)}")
+    try:  # every key by the same typed checks as the nodes' parameters
+        _check_scenario_sections(doc)
+    except (ValueError, TypeError) as exc:
+        raise ValueError(f"scenario {p}: {exc}") from exc
     truth = dict(doc.get("truth") or {})
     if truth:
         from balloon_plant.params import PlantParams
@@ -164,6 +178,48 @@ def load_scenario(name_or_path: str | None) -> Scenario:
         source=str(p),
         truth=truth,
     )
+
+
+def _check_scenario_sections(doc: dict[str, Any]) -> None:
+    """``plant:`` by the plant's validation, ``sensors:`` by the sensor configs' and
+    ``initial:`` by :func:`initial_offsets` (ValueError naming the key, value and range)."""
+    from balloon_plant.params import PlantParams
+
+    plant = dict(doc.get("plant") or {})
+    if plant:
+        try:
+            PlantParams.from_dict({**PlantParams().to_dict(), **plant})
+        except (ValueError, TypeError) as exc:
+            raise ValueError(f"plant: {exc}") from None
+    for key, val in (doc.get("sensors") or {}).items():
+        _sensor_group(str(key))
+        if val is None:
+            raise ValueError(f"sensors: {key} has no value")
+    if doc.get("sensors"):
+        from balloon_sensors.config import load_sensors_config
+
+        base = load_sensors_config()
+        groups: dict[str, dict[str, Any]] = {}
+        for key, val in doc["sensors"].items():
+            g, _, f = str(key).partition(".")
+            groups.setdefault(g, {})[f] = val
+        for g, fields in groups.items():
+            try:
+                dataclasses.replace(getattr(base, g), **fields)
+            except TypeError as exc:
+                known = sorted(f.name for f in dataclasses.fields(getattr(base, g)))
+                bad = sorted(set(fields) - set(known))
+                raise ValueError(f"sensors: unknown {g} field(s) {bad}; known: {known}") from exc
+            except ValueError as exc:
+                raise ValueError(f"sensors: {g}: {exc}") from None
+    initial_offsets(dict(doc.get("initial") or {}))
+
+
+def _sensor_group(key: str) -> str:
+    g, _, f = key.partition(".")
+    if g not in ("star_tracker", "encoder", "imu") or not f:
+        raise ValueError(f"sensor override {key!r}: use star_tracker.*, encoder.*, imu.*")
+    return g
 
 
 def truth_overrides(nominal: Any, truth: dict[str, Any]) -> dict[str, Any]:
@@ -212,6 +268,10 @@ def initial_offsets(initial: dict[str, float]) -> dict[str, float]:
     offsets in SI (``<coord>`` / ``<coord>_dot``, rad or m), as the plant node's ``ic.*``."""
     out: dict[str, float] = {}
     for key, val in initial.items():
+        if isinstance(val, bool) or not isinstance(val, int | float) or not math.isfinite(val):
+            raise ValueError(f"initial.{key} = {val!r}: must be a finite number")
+        if key.endswith("_deg") and not key.endswith("_dot_deg") and not -180 <= val <= 180:
+            raise ValueError(f"initial.{key} = {val!r} out of range: valid [-180, 180] deg")
         if key.endswith("_dot_deg_s"):
             out[key[: -len("_dot_deg_s")] + "_dot"] = math.radians(float(val))
         elif key.endswith("_deg"):
@@ -603,14 +663,17 @@ def run(
         if getattr(true_params, k) != v
     }
     if out is not None:
+        from balloon_common.atomic import atomic_path, write_text_atomic
+
         out = Path(out)
         out.mkdir(parents=True, exist_ok=True)
-        np.savez_compressed(
-            out / "timeseries.npz",
-            **{kk: v[:k] for kk, v in rec.items()},
-            perfect_measurement=np.array(perfect),
+        with atomic_path(out / "timeseries.npz") as tmp, open(tmp, "wb") as fh:
+            np.savez_compressed(
+                fh, **{kk: v[:k] for kk, v in rec.items()}, perfect_measurement=np.array(perfect)
+            )
+        write_text_atomic(
+            out / "metrics.json", json.dumps(metrics, indent=1, default=_json_default)
         )
-        (out / "metrics.json").write_text(json.dumps(metrics, indent=1, default=_json_default))
     return metrics
 
 
@@ -865,8 +928,27 @@ def register(subparsers) -> None:
 
 
 def _cli(args) -> int:
-    if not args.duration > 0:
-        print("simulate: --duration must be > 0", file=sys.stderr)
+    from balloon_common.atomic import atomic_path
+
+    if not (args.duration > 0 and math.isfinite(args.duration)):
+        print(f"simulate: --duration must be a positive number of seconds, got {args.duration}",
+              file=sys.stderr)  # fmt: skip
+        return 2
+    if args.seed < 0:
+        print(f"simulate: --seed must be a non-negative integer, got {args.seed}", file=sys.stderr)
+        return 2
+    try:
+        load_scenario(args.scenario)  # bad input refused before anything is written
+    except ValueError as exc:
+        print(f"simulate: {exc}", file=sys.stderr)
+        return 2
+    try:  # an unwritable --out stops the run before it flies, not after
+        Path(args.out).mkdir(parents=True, exist_ok=True)
+        with atomic_path(Path(args.out) / ".write-test"):
+            pass
+        (Path(args.out) / ".write-test").unlink()
+    except OSError as exc:
+        print(f"simulate: --out {args.out}: cannot write there ({exc.strerror})", file=sys.stderr)
         return 2
     try:
         m = run(
@@ -881,8 +963,11 @@ def _cli(args) -> int:
             gains_file=args.gains,
             linear=args.linear,
         )
-    except ValueError as exc:
+    except ValueError as exc:  # bad input: the same exit code as every tool
         print(f"simulate: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:  # a full disk while writing the outputs
+        print(f"simulate: cannot write the outputs: {exc}", file=sys.stderr)
         return 1
     if args.json:
         print(json.dumps(m, indent=1, default=_json_default))

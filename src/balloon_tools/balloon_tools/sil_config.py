@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import subprocess
 from pathlib import Path
 from typing import Any
@@ -93,6 +94,11 @@ def resolve(
     realtime: bool = False,
 ) -> ResolvedRun:
     """Resolve a run; raises ValueError (naming the parameter) on any invalid value."""
+    if duration is not None and not (duration > 0 and math.isfinite(duration)):
+        # the plant node's duration 0 means "until stopped": never a SIL run's by accident
+        raise ValueError(f"--duration must be a positive number of seconds, got {duration}")
+    if int(seed) < 0:
+        raise ValueError(f"--seed must be a non-negative integer, got {seed}")
     from balloon_controller.params import load_config
     from balloon_plant.initial import offsets_from_scenario
     from balloon_plant.params import PlantParams, load_plant_params
