@@ -40,7 +40,7 @@ report() {  # name ok detail
 want() { [ -z "$PATTERN" ] || [[ "$1" == *"$PATTERN"* ]]; }
 node() { find "$ROOT/install" -path "*/$1" -type f | head -n 1; }
 run_pids() { pgrep -f -- "$1" | grep -vx "$$" || true; }  # live processes naming a run dir
-bg() { setsid "$@" & BG+=($!); }  # a run of its own session, stopped at exit
+bg() { setsid "$@" & BG+=($!); disown "$!"; }  # a run of its own session, stopped at exit
 wait_line() {  # file pattern timeout_s
   local t0=$SECONDS
   until grep -q -- "$2" "$1" 2>/dev/null; do [ $((SECONDS - t0)) -lt "$3" ] || return 1; sleep 0.2; done
