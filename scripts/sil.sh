@@ -144,7 +144,7 @@ cfg=(balloon sil-config --scenario "$SCENARIO" --seed "$SEED" --out "$OUT/params
 [ "$REALTIME" = 1 ] && cfg+=(--realtime)
 [ "$SEPARATE" = 1 ] && cfg+=(--separate-sensors)
 [ "$STOPREL" = 1 ] && cfg+=(--stop-on-release)
-"${cfg[@]}" > "$OUT/logs/sil-config.log" 2>&1 || { cat "$OUT/logs/sil-config.log" >&2; die "invalid configuration (see above)"; }
+"${cfg[@]}" > "$OUT/logs/sil-config.log" 2>&1 || die "invalid configuration: $(grep -v '^[[:space:]]*$' "$OUT/logs/sil-config.log" | tail -n 1)"
 read -r -a NODES < "$OUT/params/nodes.txt"   # start order, written by sil-config
 if [ "$COMPOSED" = 1 ]; then
   [ "$SEPARATE" = 0 ] || die "--composed and --separate-sensors exclude each other"

@@ -117,3 +117,12 @@ def test_an_unwritable_out_is_refused_before_the_run(tmp_path):
 
 def run(cmd: list[str], **kw) -> subprocess.CompletedProcess:
     return subprocess.run(cmd, capture_output=True, text=True, timeout=120, **kw)
+
+
+def test_sil_refuses_a_bad_scenario_in_one_line(tmp_path):
+    f = tmp_path / "s.yaml"
+    f.write_text(SCENARIOS["theta-400"][0])
+    r = run([str(SIL), "--scenario", str(f), "--duration", "1", "--out", str(tmp_path / "o")])
+    _one_line_2(r, "invalid configuration: balloon sil-config: error: scenario")
+    assert "initial.theta_P_deg = 400 out of range" in r.stderr
+    assert not (tmp_path / "o" / "bag").exists()
