@@ -15,6 +15,7 @@ from typing import Any
 
 import rclpy
 from builtin_interfaces.msg import Time
+from rclpy.exceptions import InvalidParameterTypeException
 from rclpy.executors import Executor, ExternalShutdownException
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
@@ -25,11 +26,17 @@ from rclpy.utilities import timeout_sec_to_nsec
 from balloon_common.ledger import CountedPublisher, write_ledger
 
 __all__ = [
+    "EXIT_FOREIGN",
+    "RESTART_GRACE",
+    "ForeignPublisher",
     "IdleGc",
     "LeanExecutor",
+    "PublisherGuard",
     "drop_sim_clock",
+    "enter_realtime",
     "intra_process_enabled",
     "refuse_unknown_parameters",
+    "resolve_parameter_args",
     "run_node",
     "sec_nsec",
     "sec_to_stamp",
@@ -360,6 +367,8 @@ class LeanExecutor(Executor):
         ready = ws.get_ready_entities("subscription")
         if ready:
             for ptr, handle, msg_type, raw, callback, message_only in self._subs:
+                if self._dirty:  # a callback replaced entities (a re-subscription): this
+                    break  # entry may be destroyed; what is ready is taken after the rebuild
                 if ptr not in ready:
                     continue
                 while (taken := handle.take_message(msg_type, raw)) is not None:
@@ -471,6 +480,62 @@ class IdleGc:
             gc.enable()
 
 
+EXIT_FOREIGN = 3  # a node's exit code when its control path has a foreign publisher
+
+
+class ForeignPublisher(RuntimeError):
+    """A topic of the control path has more publishers than the graph has: another flight or
+    a tool in this ROS domain. The node stops (:func:`run_node`: one line, exit code 3)."""
+
+
+RESTART_GRACE = 25.0  # [s wall] a restarted predecessor's endpoints leave the graph by then
+
+
+class PublisherGuard:
+    """Checks that each subscribed topic of the control path has no more publishers than the
+    graph gives it; else raises :class:`ForeignPublisher` naming every publisher.
+
+    Checked every ``period`` wall seconds (a steady timer of ``node``: a graph query per
+    topic, no work per message). A topic may be over its limit for ``grace`` wall seconds
+    (real-time nodes, which resume after a restart: a node killed and restarted leaves its
+    predecessor's endpoints in the DDS graph until their lease expires, 20 s with Fast DDS's
+    defaults; :data:`RESTART_GRACE`); lock-step nodes, which never resume, take 0.
+    :meth:`check` with ``strict`` topics, before an irreversible act (the plant's release),
+    refuses at once. Two flights in one ROS domain
+    have publishers of the same names: the message lists their node names and endpoint GUIDs,
+    and the domain."""
+
+    def __init__(
+        self, node: Node, limits: dict[str, int], *, grace: float = 0.0, period: float = 0.5
+    ) -> None:
+        from rclpy.clock import Clock, ClockType
+
+        self.node, self.limits, self.grace = node, dict(limits), grace
+        self._over_since: dict[str, float] = {}  # topic -> monotonic time it went over
+        node.create_timer(period, self.check, clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def check(self, strict: tuple[str, ...] = ()) -> None:
+        node, now = self.node, time.monotonic()
+        for topic, most in self.limits.items():
+            over = node.count_publishers(topic) > most  # cheap; the details only when over
+            pubs = node.get_publishers_info_by_topic(topic) if over else []
+            if len(pubs) <= most:
+                self._over_since.pop(topic, None)
+                continue
+            since = self._over_since.setdefault(topic, now)
+            if topic not in strict and now - since < self.grace:
+                continue
+            names = ", ".join(
+                f"{p.node_namespace.rstrip('/')}/{p.node_name} [{bytes(p.endpoint_gid).hex()}]"
+                for p in pubs
+            )
+            raise ForeignPublisher(
+                f"{topic} has {len(pubs)} publishers where the graph has {most}: {names} "
+                f"(for {now - since:.1f} s); another flight or tool is in ROS domain "
+                f"{node.context.get_domain_id()}: stopping (no release)"
+            )
+
+
 def sec_nsec(t: float) -> tuple[int, int]:
     """Sim time in seconds -> (sec, nanosec) of a stamp, rounded to the nanosecond (what a
     direct CDR writer packs, balloon_common.cdr)."""
@@ -514,6 +579,228 @@ def refuse_unknown_parameters(node: Node) -> None:
         )
 
 
+_TRUE = frozenset("y Y yes Yes YES true True TRUE on On ON".split())
+_FALSE = frozenset("n N no No NO false False FALSE off Off OFF".split())
+_SPECIAL = {".nan": math.nan, ".NaN": math.nan, ".NAN": math.nan, ".inf": math.inf,
+            ".Inf": math.inf, ".INF": math.inf, "-.inf": -math.inf, "-.Inf": -math.inf,
+            "-.INF": -math.inf}  # fmt: skip
+
+
+def _c_number(text: str) -> int | float | None:
+    """What rcl's YAML reader makes of a plain scalar that is not a bool: C ``strtol`` (base 0:
+    ``0x10`` and ``010`` are integers), else ``strtod``, each on the whole text without range
+    error; None for a string."""
+    import ctypes
+
+    libc = ctypes.CDLL(None, use_errno=True)
+    raw = text.encode()
+    end = ctypes.c_char_p()
+    for fn, restype in ((libc.strtoll, ctypes.c_longlong), (libc.strtod, ctypes.c_double)):
+        fn.restype = restype
+        args = (raw, ctypes.byref(end)) + ((0,) if fn is libc.strtoll else ())
+        ctypes.set_errno(0)
+        value = fn(*args)
+        if ctypes.get_errno() == 0 and raw and end.value == b"":
+            return value if restype is ctypes.c_double else int(value)
+    return None
+
+
+def _rcl_scalar(event: Any) -> Any:
+    """One YAML scalar typed as rcl types it (quoted or ``!!str``: a string)."""
+    text = event.value
+    if event.style in ("'", '"') or event.tag == "tag:yaml.org,2002:str":
+        return text
+    if text in _TRUE or text in _FALSE:
+        return text in _TRUE
+    if text in _SPECIAL:
+        return _SPECIAL[text]
+    number = _c_number(text)
+    return text if number is None else number
+
+
+def _rcl_node(events: Any, first: Any) -> Any:
+    """The value that starts with event ``first``: scalar, list or dict (of rcl-typed scalars)."""
+    import yaml
+
+    if isinstance(first, yaml.ScalarEvent):
+        return _rcl_scalar(first)
+    if isinstance(first, yaml.SequenceStartEvent):
+        out = []
+        while not isinstance(ev := next(events), yaml.SequenceEndEvent):
+            out.append(_rcl_node(events, ev))
+        return out
+    if isinstance(first, yaml.MappingStartEvent):
+        items: dict[str, Any] = {}
+        while not isinstance(ev := next(events), yaml.MappingEndEvent):
+            items[str(ev.value)] = _rcl_node(events, next(events))
+        return items
+    raise ValueError(f"unsupported YAML construct {type(first).__name__}")
+
+
+def _rcl_yaml(text: str) -> Any:
+    """A YAML document read with rcl's typing of scalars (not PyYAML's: ``1e-6`` is a number,
+    ``010`` is 8); None for an empty document."""
+    import yaml
+
+    events = iter(yaml.parse(text, Loader=yaml.SafeLoader))
+    value = None
+    for ev in events:
+        if isinstance(ev, yaml.DocumentStartEvent):
+            nxt = next(events)
+            value = None if isinstance(nxt, yaml.DocumentEndEvent) else _rcl_node(events, nxt)
+            break
+    return value
+
+
+def _rcl_render(value: Any) -> str:
+    """A value as YAML that rcl reads back with the same type and value."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        return ".nan" if value != value else ".inf" if value == math.inf else (
+            "-.inf" if value == -math.inf else repr(value))  # fmt: skip
+    if isinstance(value, list):
+        return "[" + ", ".join(_rcl_render(v) for v in value) + "]"
+    import json
+
+    return json.dumps(str(value))  # a double-quoted YAML string
+
+
+def resolve_parameter_args(argv: list[str]) -> tuple[list[str], Path | None]:
+    """``argv`` with every parameter given more than once (in two files, or in a file and a
+    ``-p``) resolved in argument order, the last one winning whatever its type.
+
+    rcl keeps one value slot per type for a parameter, and rclpy reads the bool slot before the
+    integer, double and string ones: ``--params-file F -p arbiter.armed:=0`` (F: ``armed:
+    true``) came out as ``true``, the ``-p`` dropped without a word, and the typed checks
+    never saw it. When a name is repeated, the files and ``-p`` rules are merged here into one
+    parameter file (typed as rcl types them) that replaces them, so the node's one validation
+    sees the value that was given last, from a file or the command line alike. Returns the
+    new arguments and that file (the caller deletes it once rcl has read it), or ``argv``
+    itself and None when nothing is repeated or the arguments cannot be read here (rcl then
+    reports them as usual)."""
+    import tempfile
+
+    from balloon_common.paramfile import flatten, nest
+
+    seen: set[tuple[str, str]] = set()
+    merged: dict[str, dict[str, Any]] = {}
+    kept: list[str] = []
+    repeated = False
+    ros = False
+    i = 0
+    try:
+        while i < len(argv):
+            arg = argv[i]
+            if arg == "--ros-args":
+                ros = True
+            elif arg == "--":
+                ros = False
+            elif ros and arg in ("-p", "--param", "--params-file") and i + 1 < len(argv):
+                value = argv[i + 1]
+                i += 2
+                if arg == "--params-file":
+                    doc = _rcl_yaml(Path(value).read_text(encoding="utf-8")) or {}
+                    pairs = [
+                        (str(node), name, v)
+                        for node, body in doc.items()
+                        for name, v in flatten(body["ros__parameters"] or {}).items()
+                    ]
+                else:
+                    rule, sep, text = value.partition(":=")
+                    if not sep:
+                        raise ValueError(value)
+                    node, _, name = rule.rpartition(":")
+                    pairs = [(node or "/**", name, _rcl_yaml(f"x: {text}")["x"])]
+                for node, name, v in pairs:
+                    repeated |= (node, name) in seen
+                    seen.add((node, name))
+                    merged.setdefault(node, {})[name] = v
+                continue
+            kept.append(arg)
+            i += 1
+    except Exception:  # unreadable: left to rcl, which names the problem
+        return argv, None
+    if not repeated:
+        return argv, None
+    lines = []
+
+    def emit(d: dict[str, Any], indent: str) -> None:
+        for key, v in d.items():
+            if isinstance(v, dict):
+                lines.append(f"{indent}{_rcl_render(key)}:")
+                emit(v, indent + "  ")
+            else:
+                lines.append(f"{indent}{_rcl_render(key)}: {_rcl_render(v)}")
+
+    emit({node: {"ros__parameters": nest(p)} for node, p in merged.items()}, "")
+    fd, name = tempfile.mkstemp(prefix="balloon-params-", suffix=".yaml")
+    with os.fdopen(fd, "w") as f:
+        f.write("\n".join(lines) + "\n")
+    if "--ros-args" not in kept:
+        kept.append("--ros-args")
+    at = kept.index("--ros-args") + 1
+    return [*kept[:at], "--params-file", name, *kept[at:]], Path(name)
+
+
+def _check_realtime_start() -> None:
+    """Refuse a node started real-time with its BLAS thread pools free (ValueError).
+
+    OpenBLAS workers spin-wait for work; under SCHED_FIFO they and the thread that waits for
+    them starve each other (two SIL runs started together never reached READY: scipy ``expm``
+    in the plant's start-up, load 40). Real-time is entered by :func:`enter_realtime`."""
+    if os.sched_getscheduler(0) in (os.SCHED_FIFO, os.SCHED_RR) and not _blas_pinned():
+        raise ValueError(
+            "started under a real-time scheduler with BLAS thread pools free: set "
+            "OPENBLAS_NUM_THREADS=1 and BALLOON_RT_PRIORITY=N instead of chrt (scripts/sil.sh "
+            "--rt-priority N does)"
+        )
+
+
+def _blas_pinned() -> bool:
+    return all(os.environ.get(v) == "1" for v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS"))
+
+
+def enter_realtime(prog: str = "node") -> int:
+    """Raise every thread of this process to SCHED_FIFO at priority ``BALLOON_RT_PRIORITY``
+    (1-99; unset or 0: stay on the normal scheduler); the priority, or 0.
+
+    Called by :func:`run_node` once the node is built, so that start-up work (imports, gains
+    design, the plant's ``expm``) runs on the normal scheduler. Needs the BLAS thread pools
+    pinned to one thread (``OPENBLAS_NUM_THREADS=1``, ``OMP_NUM_THREADS=1``: set before the
+    libraries load, i.e. in the environment): ValueError otherwise, and when not permitted.
+    Threads started later (DDS) inherit the policy of the thread that starts them."""
+    text = os.environ.get("BALLOON_RT_PRIORITY", "").strip()
+    if text in ("", "0"):
+        return 0
+    if not text.isdigit() or not 1 <= int(text) <= 99:
+        raise ValueError(f"BALLOON_RT_PRIORITY = {text!r}: must be an integer in [0, 99]")
+    if not _blas_pinned():
+        raise ValueError(
+            f"BALLOON_RT_PRIORITY = {text}: needs OPENBLAS_NUM_THREADS=1 and OMP_NUM_THREADS=1 "
+            "in the environment (BLAS thread pools spin-wait under SCHED_FIFO)"
+        )
+    param = os.sched_param(int(text))
+    # said before it is done: a watcher that sees SCHED_FIFO finds the line already written
+    print(f"{prog}: start-up done: SCHED_FIFO {text}", file=sys.stderr, flush=True)
+    done: set[str] = set()
+    while todo := set(os.listdir("/proc/self/task")) - done:  # until no thread is new
+        for tid in todo:
+            try:
+                os.sched_setscheduler(int(tid), os.SCHED_FIFO, param)
+            except ProcessLookupError:
+                pass  # the thread ended
+            except PermissionError:
+                raise ValueError(
+                    f"BALLOON_RT_PRIORITY = {text}: SCHED_FIFO not permitted here "
+                    "(needs CAP_SYS_NICE)"
+                ) from None
+        done |= todo
+    return int(text)
+
+
 def run_node(
     factory: Callable[..., Node | list[Node]],
     args: list[str] | None = None,
@@ -527,8 +814,11 @@ def run_node(
     silently, or die with a traceback): a command-line argument outside ``--ros-args ... --``,
     a parameter file or remap that rcl cannot parse, and a node that cannot start because a
     parameter is invalid (ValueError from its core's validation, naming parameter, value and
-    valid range) or its graph never appeared (TimeoutError). ``spin(node) -> code`` replaces
-    ``rclpy.spin`` for nodes that run their own loop (the plant).
+    valid range; rclpy's InvalidParameterTypeException) or its graph never appeared
+    (TimeoutError). A parameter given more than once (file and ``-p``) is resolved by
+    :func:`resolve_parameter_args`: the last one given is the one validated.
+    ``spin(node) -> code`` replaces ``rclpy.spin`` for nodes that run their own loop (the plant).
+    Real-time (``BALLOON_RT_PRIORITY``) is entered once the node is built (:func:`enter_realtime`).
 
     ``options(extra) -> ns``: a program that takes arguments of its own (chain_node) parses the
     non-ROS arguments with it (an argparse parser exits with code 2 on an error) and gets
@@ -537,6 +827,9 @@ def run_node(
     """
     from rclpy.utilities import remove_ros_args
 
+    from balloon_common.supervise import die_with_supervisor
+
+    die_with_supervisor()  # SIGINT when scripts/sil.sh dies, even by SIGKILL
     argv = list(sys.argv if args is None else args)
     prog = Path(argv[0]).name if argv else "node"
     try:
@@ -550,7 +843,12 @@ def run_node(
                 file=sys.stderr,
             )
             return 2
-        rclpy.init(args=argv)
+        argv, merged = resolve_parameter_args(argv)
+        try:
+            rclpy.init(args=argv)
+        finally:
+            if merged is not None:
+                merged.unlink()  # rcl has read it
     except Exception as exc:  # rcl: unparsable --params-file, bad remap (RCL*Error)
         if not type(exc).__name__.startswith("RCL"):
             raise
@@ -560,9 +858,11 @@ def run_node(
     code = 0
     profiler = _profiler()
     try:
+        _check_realtime_start()
         built = factory() if options is None else factory(ns)
         # start-up garbage (imports, gains design) is never freed: keep it out of the GC's scans
         gc.freeze()
+        enter_realtime(prog)
         if profiler is not None:
             profiler.enable()
         if spin is None:
@@ -574,8 +874,13 @@ def run_node(
             code = spin(built)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except (ValueError, TimeoutError) as exc:
+    except ForeignPublisher as exc:
         print(f"{prog}: error: {exc}", file=sys.stderr)
+        code = EXIT_FOREIGN
+    except (ValueError, TimeoutError, InvalidParameterTypeException) as exc:
+        # InvalidParameterTypeException: a value of the wrong type for a parameter declared
+        # with a fixed type (rclpy's one-line message names parameter, value and type)
+        print(f"{prog}: error: {str(exc).splitlines()[0]}", file=sys.stderr)
         code = 2
     finally:
         nodes = [] if built is None else built if isinstance(built, list) else [built]

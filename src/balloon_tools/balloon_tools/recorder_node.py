@@ -18,7 +18,7 @@
   system receive time; both are independent of the recorder's own processing lag.
 * MCAP (default) or sqlite3; message definitions of every type embedded (from our .msg files).
   The open chunk is closed and flushed to disk every ``flush_period`` wall seconds, so a
-  SIGKILL loses at most that much; ``balloon_tools.bag.reindex`` repairs such a bag.
+  SIGKILL loses at most that much; ``balloon repair BAG`` repairs such a bag.
 * SIGINT / SIGTERM: stop, drain what DDS already delivered, close the bag, write
   ``recorder_stats.json`` (per-topic counts) inside the bag directory, exit 0.
 * ``receive_times.npz`` beside it: per topic with a header, the header stamp and the DDS
@@ -58,6 +58,14 @@ from balloon_common.cdr import header_stamp_ns
 __all__ = ["Recorder", "main"]
 
 EXIT_EXISTS = 2
+EXIT_BAD_INPUT = 2  # the exit code of every node and tool for bad input
+EXIT_WRITE = 4  # the bag cannot be written (a full disk, lost permission): the run stops
+
+
+class BagWriteError(RuntimeError):
+    """The writer thread failed; the recorder stops at once instead of dropping the flight."""
+
+
 DECISION_TOPICS = ("/drop/release", "/plant/release_truth")
 #: TRANSIENT_LOCAL by contract too (balloon_common.qos.OUTPUT_QOS): the flight software's outputs
 LATCHED_TOPICS = (
@@ -115,6 +123,7 @@ class _BagSink:
         self.errors: list[str] = []
         self._lock = threading.Lock()
         self._stop = threading.Event()
+        self.failed = threading.Event()  # the writer thread hit an error (a full disk)
         self._wake = threading.Event()
         self._thread = threading.Thread(target=self._run, name="bag-writer", daemon=True)
         self._ready = threading.Event()
@@ -122,7 +131,7 @@ class _BagSink:
         self._thread.start()
         self._ready.wait()
         if self.errors:
-            raise RuntimeError(self.errors[0])
+            raise BagWriteError(self.errors[0])
 
     # called from the executor thread ----------------------------------------------------
     def add_topic(self, topic: str, msgtype: str, qos_profiles: list[Any]) -> None:
@@ -227,7 +236,8 @@ class _BagSink:
         try:
             self.writer.open()
         except Exception as exc:
-            self.errors.append(f"cannot open bag {self.path}: {exc}")
+            why = f"{exc.strerror} (errno {exc.errno})" if isinstance(exc, OSError) else repr(exc)
+            self.errors.append(f"cannot open the bag {self.path}: {why}")
             self._ready.set()
             return
         self._ready.set()
@@ -244,8 +254,10 @@ class _BagSink:
             self.writer.close()
             self._closed = True
         except Exception as exc:
-            self.errors.append(f"writer thread: {exc!r}")
-            self.logger.error(f"bag writer failed: {exc!r}")
+            why = f"{exc.strerror} (errno {exc.errno})" if isinstance(exc, OSError) else repr(exc)
+            self.errors.append(f"cannot write the bag {self.path}: {why}")
+            self.logger.error(self.errors[-1])
+            self.failed.set()  # the executor thread stops the recorder: no silent loss
 
     def close(self) -> dict[str, Any]:
         """Stop the writer thread after it wrote everything queued and closed the bag."""
@@ -310,6 +322,9 @@ class Recorder:
             raise ValueError(
                 f"progress_period = {self.progress_period!r} s out of range: valid [0.0, 3600.0] s"
             )
+        from balloon_common.node_util import refuse_unknown_parameters
+
+        refuse_unknown_parameters(node)  # a misspelt name would record with the default
         self.output = Path(output or out)
         self.storage = (storage or sto).lower()
         if self.storage not in ("mcap", "sqlite3"):
@@ -359,6 +374,16 @@ class Recorder:
             self._progress_timer = node.create_timer(
                 PROGRESS_IDLE_PERIOD, self._on_progress_timer, clock=self._steady
             )
+        from balloon_common.node_util import RESTART_GRACE, PublisherGuard
+
+        # the flight's clock and decisions: a second publisher is another flight in the domain
+        # (its messages would be recorded as this flight's); the recorder does not know whether
+        # the run resumes restarted nodes (real time): it allows for their predecessors
+        self.guard = PublisherGuard(
+            node,
+            {topics.CLOCK: 1, topics.ACTUATOR_COMMAND: 1, topics.DROP_RELEASE: 1},
+            grace=RESTART_GRACE,
+        )
         self._discover()
         # "READY" is what scripts/sil.sh waits for in the node's log
         log.info(
@@ -563,9 +588,13 @@ def _parse_args(argv: list[str]) -> argparse.Namespace:
 
 def main(args: list[str] | None = None) -> int:
     import rclpy
+    from rclpy.exceptions import InvalidParameterTypeException
     from rclpy.signals import SignalHandlerOptions
     from rclpy.utilities import remove_ros_args
 
+    from balloon_common.supervise import die_with_supervisor
+
+    die_with_supervisor()  # SIGINT when scripts/sil.sh dies, even by SIGKILL: the bag is closed
     argv = sys.argv if args is None else args
     opts = _parse_args(remove_ros_args(argv)[1:])
     stop = threading.Event()
@@ -573,13 +602,25 @@ def main(args: list[str] | None = None) -> int:
     def _on_signal(signum: int, _frame: Any) -> None:
         stop.set()
 
+    from balloon_common.node_util import resolve_parameter_args
+
+    argv, merged = resolve_parameter_args(argv)
     # Our own handlers: rclpy's would shut the context down before we drained it.
-    rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
+    except Exception as exc:  # rcl: unparsable --params-file, bad remap (RCL*Error)
+        if not type(exc).__name__.startswith("RCL"):
+            raise
+        print(f"recorder_node: error: {str(exc).splitlines()[0]}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    finally:
+        if merged is not None:
+            merged.unlink()
     signal.signal(signal.SIGINT, _on_signal)
     signal.signal(signal.SIGTERM, _on_signal)
     import gc
 
-    from balloon_common.node_util import LeanExecutor
+    from balloon_common.node_util import EXIT_FOREIGN, ForeignPublisher, LeanExecutor
 
     node = rclpy.create_node("recorder")
     # LeanExecutor (balloon_common.node_util): rclpy's SingleThreadedExecutor rebuilt its wait
@@ -598,13 +639,16 @@ def main(args: list[str] | None = None) -> int:
                 f"recorder_node: bag {exc.args[0]} exists already, not overwriting", file=sys.stderr
             )
             return EXIT_EXISTS
-        except ValueError as exc:
+        except (ValueError, InvalidParameterTypeException) as exc:
             node.get_logger().error(str(exc))
-            return 1
+            print(f"recorder_node: error: {str(exc).splitlines()[0]}", file=sys.stderr)
+            return EXIT_BAD_INPUT
         executor.add_node(node)
         gc.freeze()  # start-up objects: out of the collector's scans
         while not stop.is_set():
             executor.spin_once(timeout_sec=0.1)
+            if recorder.sink.failed.is_set():
+                raise BagWriteError(recorder.sink.errors[-1])
         # drain: keep taking what DDS already holds until nothing arrived for 0.3 s
         stopped = time.monotonic()
         deadline = stopped + opts.drain_timeout
@@ -613,6 +657,13 @@ def main(args: list[str] | None = None) -> int:
             executor.spin_once(timeout_sec=0.05)
             if time.monotonic() - max(stopped, recorder.last_rx) > 0.3:
                 break
+    except BagWriteError as exc:
+        print(f"recorder_node: error: {exc}", file=sys.stderr)
+        code = EXIT_WRITE
+    except ForeignPublisher as exc:
+        node.get_logger().error(str(exc))
+        print(f"recorder_node: error: {exc}", file=sys.stderr)
+        code = EXIT_FOREIGN
     except Exception as exc:
         node.get_logger().error(f"recorder failed: {exc!r}")
         code = 1
@@ -622,7 +673,7 @@ def main(args: list[str] | None = None) -> int:
                 recorder.close()
             except Exception as exc:
                 node.get_logger().error(f"closing the bag failed: {exc!r}")
-                code = 1
+                code = code or 1
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown()

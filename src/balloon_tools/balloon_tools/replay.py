@@ -146,7 +146,8 @@ def load_flight(bag: str | Path, dt_plant: float, perfect: bool) -> Flight:
     if is_incomplete(bag):
         raise BadInput(
             f"bag {bag} was not closed (recorder killed?): repair it first with "
-            "balloon_tools.bag.reindex"
+            f"`balloon repair {bag}` (the replay then compares the flight as far as it was "
+            "recorded)"
         )
     try:
         types, raws = _read_raw(bag)
