@@ -27,7 +27,8 @@
 * Progress: ``/recorder/progress`` (balloon_msgs/Progress: the newest /clock taken, the
   messages taken, written and queued) every ``progress_period`` of sim time, as /clock
   advances, and every ``PROGRESS_IDLE_PERIOD`` wall seconds while messages arrive and /clock
-  stands still (the last tick's outputs, after the last /clock).
+  stands still (the last tick's outputs, after the last /clock), then under the stamp of the
+  last progress: the stamps advance by at least ``progress_period`` or not at all.
   A lock-stepped plant paces itself with it (its ``recorder_max_lag``), so that the
   recorder's transport queue and reader histories never overflow, whatever the scheduler
   does (docs/architecture.md, "Lock-step protocol").
@@ -77,6 +78,7 @@ LATCHED_TOPICS = (
 )
 #: [s wall] /recorder/progress also goes out this often while messages arrive and /clock stands
 PROGRESS_IDLE_PERIOD = 0.1
+_NEVER = -(2**62)
 #: flow control, not flight data: the recorder's own progress and the arbiter's
 DEFAULT_EXCLUDE = [
     "/rosout",
@@ -347,8 +349,9 @@ class Recorder:
         self._seen: set[str] = set()
         self._progress_pub = None
         self._progress_seq = 0
-        self._progress_ns = -(2**62)  # sim stamp of the last /recorder/progress
+        self._progress_ns = _NEVER  # sim stamp of the last /recorder/progress
         self._progress_received = 0  # its message count
+        self._clock_rx = time.monotonic()  # [s wall] when the newest /clock arrived
         # (its stamp is the newest /clock: none when /clock is not recorded)
         if self.progress_period > 0.0 and self._wanted(topics.CLOCK):
             from balloon_common.qos import FOLLOWER_QOS
@@ -538,7 +541,7 @@ class Recorder:
                 self._clock_one(taken[0], int(taken[1]["received_timestamp"]))
         # every /clock received before now is in the map: messages up to now can be stamped
         self.sink.clock_horizon = time.time_ns()
-        self.last_rx = time.monotonic()
+        self.last_rx = self._clock_rx = time.monotonic()
         if self._progress_pub is not None and self.sink.clock_sim:
             newest = self.sink.clock_sim[-1]
             # (a /clock of a 20 Hz plant may arrive 1 ns early: round to 1 us)
@@ -546,9 +549,16 @@ class Recorder:
                 self._publish_progress(newest)
 
     def _on_progress_timer(self) -> None:
+        """While /clock stands still, the count of what arrived since (the last tick's
+        outputs), under the stamp of the last progress: the stamps keep their period."""
         sink = self.sink
-        if sink.clock_sim and sink.written + len(sink.queue) != self._progress_received:
-            self._publish_progress(max(self._progress_ns, sink.clock_sim[-1]))
+        if (
+            sink.clock_sim
+            and time.monotonic() - self._clock_rx >= PROGRESS_IDLE_PERIOD
+            and sink.written + len(sink.queue) != self._progress_received
+        ):
+            stamp = self._progress_ns if self._progress_ns > _NEVER else sink.clock_sim[-1]
+            self._publish_progress(stamp)
 
     def _publish_progress(self, sim_ns: int) -> None:
         """/recorder/progress: taken up to the /clock ``sim_ns`` (all that came before it)."""
@@ -582,6 +592,12 @@ def _parse_args(argv: list[str]) -> argparse.Namespace:
     parser.add_argument("--storage", choices=["mcap", "sqlite3"], help="storage plugin")
     parser.add_argument(
         "--drain-timeout", type=float, default=5.0, help="max time to drain at stop [s]"
+    )
+    parser.add_argument(
+        "--drain-quiet",
+        type=float,
+        default=0.3,
+        help="at stop, drain until nothing arrived for this long [s]",
     )
     return parser.parse_args(argv)
 
@@ -649,13 +665,13 @@ def main(args: list[str] | None = None) -> int:
             executor.spin_once(timeout_sec=0.1)
             if recorder.sink.failed.is_set():
                 raise BagWriteError(recorder.sink.errors[-1])
-        # drain: keep taking what DDS already holds until nothing arrived for 0.3 s
+        # drain: keep taking what DDS already holds until nothing arrived for --drain-quiet
         stopped = time.monotonic()
         deadline = stopped + opts.drain_timeout
         recorder.timer.cancel()
         while time.monotonic() < deadline:
             executor.spin_once(timeout_sec=0.05)
-            if time.monotonic() - max(stopped, recorder.last_rx) > 0.3:
+            if time.monotonic() - max(stopped, recorder.last_rx) > opts.drain_quiet:
                 break
     except BagWriteError as exc:
         print(f"recorder_node: error: {exc}", file=sys.stderr)

@@ -46,6 +46,7 @@ def _free_domain() -> tuple[int, Any]:
 
 DOMAIN, _DOMAIN_LOCK = _free_domain()
 DT = 0.01  # sim clock step [s]
+PACE_LAG = 8  # [ticks] paced publishing: ahead of the recorder's progress at most (< 10)
 
 
 _COUNTER = itertools.count()
@@ -177,8 +178,12 @@ class Graph:
                 return
         raise AssertionError(f"recorder did not subscribe in {timeout} s to {missing}")
 
-    def publish(self, n: int, period: float = 0.001) -> None:
-        """n ticks: /clock k*DT, then one message of each type stamped k*DT, seq = k."""
+    def publish(self, n: int, period: float = 0.001, paced: bool = False) -> None:
+        """n ticks: /clock k*DT, then one message of each type stamped k*DT, seq = k.
+
+        ``paced``: as a lock-stepped plant does, never more than PACE_LAG ticks ahead of the
+        recorder's /recorder/progress, so that a recorder slowed by a loaded machine loses
+        nothing from the writers' histories (/clock keeps 10 samples)."""
         Clock, PlantState, ActuatorCommand, EstimatorState, Imu, _, String = self.types
         for _ in range(n):
             k = self.k
@@ -215,6 +220,14 @@ class Graph:
             self.extra.publish(s)
             self.k += 1
             time.sleep(period)
+            if paced:
+                need = round((k - PACE_LAG) * DT * 1e9)
+                deadline = time.monotonic() + 30.0
+                while need > 0 and not (
+                    self.statuses and _ns(self.statuses[-1].header.stamp) >= need
+                ):
+                    assert time.monotonic() < deadline, "the recorder's progress stopped"
+                    self.executor.spin_once(timeout_sec=0.01)
 
     def release(self) -> None:
         rt = self.types[5]()
@@ -251,7 +264,7 @@ def test_round_trip_sigint(graph: Graph, tmp_path: Path) -> None:
         k0 = graph.k
         n = 300
         del graph.statuses[:]
-        graph.publish(n)
+        graph.publish(n, paced=True)
         last = round((k0 + n - 1) * DT * 1e9)
         deadline = time.monotonic() + 10.0
         while time.monotonic() < deadline and not (
@@ -268,7 +281,9 @@ def test_round_trip_sigint(graph: Graph, tmp_path: Path) -> None:
     st = graph.statuses
     stamps = np.array([_ns(m.header.stamp) for m in st])
     assert len(st) >= 3, len(st)
-    assert np.all(np.diff(stamps) >= 50_000_000 - 1000), np.diff(stamps)
+    # (while /clock stands still the count goes out again under the same stamp)
+    d = np.diff(stamps)
+    assert np.all((d == 0) | (d >= 50_000_000 - 1000)), d
     assert stamps[-1] >= last - 50_000_000 and stamps[-1] <= last
     assert [m.seq for m in st] == list(range(st[0].seq, st[0].seq + len(st)))
     received = np.array([m.received for m in st])
@@ -346,14 +361,16 @@ def test_sigterm_closes_bag_sqlite3(graph: Graph, tmp_path: Path) -> None:
 
     bag = tmp_path / "bag_term"
     base = graph.mark()
-    proc = _recorder(bag, "--storage", "sqlite3")
+    # the drain ends once nothing arrived for --drain-quiet: 2 s, so that a stall of this
+    # test's sender thread on a loaded machine is not taken for the end of the stream
+    proc = _recorder(bag, "--storage", "sqlite3", "--drain-quiet", "2.0")
     try:
         graph.wait_matched(proc, base)
         k0 = graph.k
-        n = 400
+        n = 180  # fewer than the writers keep (DATA_QOS depth 200): a slow recorder loses none
         sender = threading.Thread(target=graph.publish, args=(n, 0.001))
         sender.start()
-        time.sleep(0.15)
+        time.sleep(0.1)
         proc.send_signal(signal.SIGTERM)  # mid-stream
         sender.join()
         out = _stop(proc, signal.SIGTERM)
