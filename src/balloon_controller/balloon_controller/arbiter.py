@@ -3,21 +3,26 @@
 Conditions (with margin for the estimate's uncertainty, k_sigma, default 3)::
 
     tilt + k * sigma_tilt  < tilt_max                                   (0.5 deg)
-    rate + k * sigma_rate  < tilt_rate_max - tilt_rate_allowance        (0.1 deg/s - 0.02)
+    rate + k * sigma_rate  < tilt_rate_max - tilt_rate_allowance        (0.1 deg/s - 0)
 
-(the allowance, packaged default 0.02 deg/s since 2026-12-13, 0 in the paper's literal law,
-covers the estimator's rate error that its sigma does not: docs/control.md §2 and §5)
+(the allowance, packaged default 0: the estimator's sigma is calibrated against truth across
+the campaign envelope, docs/faults.md "Sigma calibration"; a positive value is an extra margin)
 
-held continuously for ``dwell_s`` on inputs that are OK: estimate valid, finite, not older than
+held continuously for ``dwell_s`` on inputs that are OK: estimate valid (every sensor fresh and
+every innovation monitor, star tracker, encoder and gyro, within its test), finite, not older than
 ``max_estimate_age_s``, backed by a VALID star-tracker frame exposed at most ``max_star_age_s``
 before the tick (release-specific and stricter than the estimator's ``star_timeout_periods``: the
 controller may coast on the gyros through a short outage, the release may not; docs/control.md,
 "Fault detection"), controller in CONTROL mode (never SAFE/IDLE). Any bad input resets the
-dwell and inhibits release. The release is issued once and latched; every evaluation carries its
-reason. The next-window prediction propagates the current estimate with the disturbance-free
-closed-loop reduced model (sampled at the control period) over ``prediction_horizon_s`` and reports
-the first time both conditions would hold with the current uncertainty (0 inside a window, NaN
-if none within the horizon or without a predictor).
+dwell and inhibits release; one that follows OK inputs (a fault, an innovation alarm, a SAFE
+entry) also starts a hold-off of ``consistency_holdoff_s`` (it runs alongside the dwell) in
+which no release is made: an estimate that was inconsistent a moment ago must stay consistent
+for several windows of the innovation monitors before the arbiter trusts its sigma. The
+release is issued once and latched; every evaluation carries its reason. The next-window
+prediction propagates the current estimate with the disturbance-free closed-loop reduced model
+(sampled at the control period) over ``prediction_horizon_s`` and reports the first time both
+conditions would hold with the current uncertainty (0 inside a window, NaN if none within the
+horizon or without a predictor).
 """
 
 from __future__ import annotations
@@ -170,6 +175,10 @@ class Arbiter:
         # the limit the estimate is held to: the requirement less the model-error allowance
         self.rate_cond = self.rate_lim - math.radians(p.tilt_rate_allowance_deg_s)
         self.window_start: float | None = None
+        # the last inhibited tick that followed an OK one (None: none yet; the start-up before
+        # the first valid estimate is not a loss of consistency)
+        self.last_lost: float | None = None
+        self._was_ok = False
         self.released: Release | None = None
         self.first_window: float | None = None
         self.decisions: list[tuple[float, str]] = []
@@ -247,6 +256,8 @@ class Arbiter:
         elif not inputs_ok:
             state, reason = STATE_INHIBITED, f"inhibited: {bad}"
             self.window_start = None
+            if self._was_ok or self.last_lost is not None:
+                self.last_lost = t
         elif tilt_ok and rate_ok:
             if self.window_start is None:
                 self.window_start = t
@@ -254,7 +265,15 @@ class Arbiter:
                     self.first_window = t
             state = STATE_IN_WINDOW
             dwell = t - self.window_start
-            if dwell + 1e-9 >= p.dwell_s and p.armed and t + 1e-9 >= p.earliest_release_s:
+            # the hold-off runs alongside the dwell: release at the later of the two
+            since = math.inf if self.last_lost is None else t - self.last_lost
+            held_off = since < p.consistency_holdoff_s - 1e-9
+            if (
+                dwell + 1e-9 >= p.dwell_s
+                and not held_off
+                and p.armed
+                and t + 1e-9 >= p.earliest_release_s
+            ):
                 reason = (
                     f"release: tilt margin {math.degrees(tilt_m):.3f} deg, rate margin "
                     f"{math.degrees(rate_m):.4f} deg/s held {dwell:.2f} s >= dwell "
@@ -276,6 +295,11 @@ class Arbiter:
                 )
                 self.released = release
                 state = STATE_RELEASED
+            elif held_off:
+                reason = (
+                    f"in window {dwell:.2f} s; consistency hold-off {since:.2f}/"
+                    f"{p.consistency_holdoff_s:.2f} s since the last inhibited tick"
+                )
             elif not p.armed:
                 reason = f"in window {dwell:.2f} s but not armed"
             elif t + 1e-9 < p.earliest_release_s:
@@ -291,6 +315,7 @@ class Arbiter:
             if not rate_ok:
                 parts.append(f"rate margin {math.degrees(rate_m):.4f} deg/s <= 0")
             reason = "waiting: " + ", ".join(parts)
+        self._was_ok = self._was_ok or inputs_ok
         in_win = (t - self.window_start) if self.window_start is not None else 0.0
         eta = math.nan
         if state == STATE_IN_WINDOW:

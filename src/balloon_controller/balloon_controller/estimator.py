@@ -179,6 +179,10 @@ class AxisFilter:
                 Qc[rate, rate] += p.actuator_accel_sigma**2
             else:
                 Qc[rate, rate] += p.accel_sigma**2
+            if r == "payload":
+                # the gyro measures this rate; the model's prediction of it is off by the model
+                # error times the lean, so the filter must follow the gyro, not the model
+                Qc[rate, rate] += p.payload_accel_sigma**2
         Qc[n, n] = p.gyro_bias_rw**2
         self.F, self.Gam, self.Qd = _discretize(A, Bc, Qc, dt)
         c = rm.coords
@@ -436,6 +440,12 @@ class Estimator:
         self._nis_win = {
             (k, ax): deque(maxlen=p.nis_window) for k in ("star", "encoder") for ax in self.axes
         }
+        # gyro innovation monitor: per axis the last nis_gyro_window samples' "NIS above the
+        # sample threshold" flags and their count
+        self._gyro_win = {ax: deque(maxlen=p.nis_gyro_window) for ax in self.axes}
+        self._gyro_hits = {ax: 0 for ax in self.axes}
+        self._gyro_thr = p.nis_gyro_sample_threshold
+        self._gyro_max = p.nis_gyro_max_fraction * p.nis_gyro_window
         self._enc_last: tuple[float, float] | None = None
         self._enc_same = 0
         self._enc_ref = (0.0, 0.0)
@@ -524,6 +534,32 @@ class Estimator:
             return [(ax, "bias_inflate", p.nis_bias_reset_sigma**2, t_win**2)]
         return []
 
+    def _gyro_monitor(self, ax: str, nis: float) -> None:
+        """Gyro innovation monitor of one sample: a filter whose rate is consistent with the
+        gyro has NIS > the chi-square 99.9 % point in 0.1 % of the samples; a rate biased by
+        its model (docs/control.md, "Rate error under model error") in most of them."""
+        win = self._gyro_win[ax]
+        hit = nis > self._gyro_thr
+        full = len(win) == win.maxlen
+        if full and win[0]:
+            self._gyro_hits[ax] -= 1
+        win.append(hit)
+        if hit:
+            self._gyro_hits[ax] += 1
+        key = f"gyro_nis_{ax}"
+        n = self._gyro_hits[ax]
+        if not (full and n > self._gyro_max):
+            if key in self.faults:
+                self._set_fault(key, None)
+            return
+        if key not in self.faults:
+            self._set_fault(
+                key,
+                f"gyro innovation inconsistent on {ax} ({n} of the last {len(win)} samples "
+                f"with NIS > {self._gyro_thr:g}): the filter's rate is off its model or the "
+                "gyro",
+            )
+
     def _reject(self, sensor: str, why: str) -> bool:
         self.n_rejected[sensor] += 1
         self.last_reject[sensor] = why
@@ -548,7 +584,9 @@ class Estimator:
             scale = self._encoder_test_scale(ax, r) if record and kind == "encoder" else 1.0
             nis = self.f[ax].update(kind, z, r)
             out.append(m)
-            if record and kind in ("star", "encoder"):
+            if record and kind == "gyro":
+                self._gyro_monitor(ax, nis)
+            elif record and kind in ("star", "encoder"):
                 for ev in self._monitor(ax, kind, nis * scale):
                     self.f[ev[0]].update(ev[1], ev[2], ev[3])
                     out.append(ev)
@@ -932,7 +970,8 @@ class Estimator:
         dt = self.dt
         yaw = self.p.yaw_frame_rotation
         js = 0
-        i_upd = None
+        i_upd = _gyro_program(tuple(n_pred), (), yaw)[3]
+        mon = self._gyro_monitor
         for i in range(n):
             k = n_pred[i]
             for _ in range(k - 1):  # a gap: the predicted prior is that step's posterior
@@ -961,10 +1000,10 @@ class Estimator:
                 st = hist[-1]
                 st.meas.extend(meas)
                 st.x, st.P = xs, Ps
+            iu = int(i_upd[i])
+            mon("pitch", float(nis_p[iu]))
+            mon("roll", float(nis_r[iu]))
             if self.record_nis:
-                if i_upd is None:
-                    i_upd = _gyro_program(tuple(n_pred), (), yaw)[3]
-                iu = int(i_upd[i])
                 self.nis.append((self.t, "pitch", "gyro", float(nis_p[iu])))
                 self.nis.append((self.t, "roll", "gyro", float(nis_r[iu])))
         self.last["imu"] = ts[-1]
@@ -1285,6 +1324,10 @@ class Estimator:
             math.sqrt(max(Pp.item(ipr, ipr), 0)),
         )
         ok, reason, ages = self.health(t)
+        # the covariance is that of the linear filter; its error grows with the motion it
+        # linearises (kinematics latched at the last tick, reduced model, small-angle tilt):
+        # a relative floor, validated against truth (docs/faults.md, "Sigma calibration")
+        p = self.p
         return Estimate(
             t=t,
             names=names,
@@ -1292,9 +1335,9 @@ class Estimator:
             P=P,
             bias=bias,
             tilt=tilt[0],
-            tilt_sigma=tilt[1],
+            tilt_sigma=math.hypot(tilt[1], p.tilt_sigma_rel * tilt[0]),
             tilt_rate=tilt[2],
-            tilt_rate_sigma=tilt[3],
+            tilt_rate_sigma=math.hypot(tilt[3], p.rate_sigma_rel * tilt[2]),
             valid=ok,
             reason=reason,
             perfect_measurement=False,

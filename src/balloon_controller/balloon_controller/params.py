@@ -119,6 +119,29 @@ SPEC: dict[str, tuple[Any, type, tuple[float, float] | None, str]] = {
         (0.0, 10.0),
         "extra white angular-acceleration process noise [rad/s^2]",
     ),
+    "estimator.payload_accel_sigma": (
+        1.0e-2,
+        float,
+        (0.0, 10.0),
+        "white angular-acceleration process noise on the payload rate, on top of accel_sigma: "
+        "the model error of the payload's dynamics under the lean into the apparent gravity "
+        "(docs/control.md, 'Rate error under model error') [rad/s^2]",
+    ),
+    "estimator.tilt_sigma_rel": (
+        0.005,
+        float,
+        (0.0, 1.0),
+        "error floor of the tilt's 1-sigma as a fraction of the estimated tilt (the linear "
+        "filter's error grows with the motion it linearises; validated against truth, "
+        "docs/faults.md 'Sigma calibration') [-]",
+    ),
+    "estimator.rate_sigma_rel": (
+        0.02,
+        float,
+        (0.0, 1.0),
+        "error floor of the tilt rate's 1-sigma as a fraction of the estimated tilt rate "
+        "(as tilt_sigma_rel) [-]",
+    ),
     "estimator.actuator_accel_sigma": (
         1.0e-3,
         float,
@@ -162,6 +185,25 @@ SPEC: dict[str, tuple[Any, type, tuple[float, float] | None, str]] = {
         float,
         (1.0, 1e9),
         "encoder innovation alarm: windowed NIS sum above [-]",
+    ),
+    "estimator.nis_gyro_window": (
+        100,
+        int,
+        (1, 100000),
+        "gyro innovation monitor: over the last this many gyro samples per axis ... [-]",
+    ),
+    "estimator.nis_gyro_sample_threshold": (
+        10.83,
+        float,
+        (1.0, 1e9),
+        "... the samples with NIS above this (chi-square 1 dof, 99.9 %) are counted ... [-]",
+    ),
+    "estimator.nis_gyro_max_fraction": (
+        0.1,
+        float,
+        (0.0, 1.0),
+        "... and more than this fraction of them = the filter's rate inconsistent with the "
+        "gyro, estimate invalid (a count, so one jolt of the stepper does not raise it) [-]",
     ),
     "estimator.nis_bias_reset_sigma": (
         5.0e-3,
@@ -224,11 +266,21 @@ SPEC: dict[str, tuple[Any, type, tuple[float, float] | None, str]] = {
     "arbiter.tilt_rate_max_deg_s": (0.1, float, (0.0, 10.0), "drop condition: rate below [deg/s]"),
     "arbiter.k_sigma": (3.0, float, (0.0, 10.0), "uncertainty multiple for the margins [-]"),
     "arbiter.tilt_rate_allowance_deg_s": (
-        0.02,
+        0.0,
         float,
         (0.0, 1.0),
-        "model-error allowance: the rate must stay this far below tilt_rate_max_deg_s on top of "
-        "k_sigma sigma (the filter's sigma does not cover model error in strong weather) [deg/s]",
+        "extra rate margin: the rate must stay this far below tilt_rate_max_deg_s on top of "
+        "k_sigma sigma (0: the calibrated sigma covers the rate error, docs/faults.md, "
+        "'Sigma calibration') [deg/s]",
+    ),
+    "arbiter.consistency_holdoff_s": (
+        5.0,
+        float,
+        (0.0, 600.0),
+        "after an inhibited tick (estimate invalid: a sensor stale or an innovation test "
+        "failed; controller not in CONTROL) that followed good ones, no release for this long: "
+        "five windows of the slowest innovation monitor (star 4 frames, gyro 100 samples: "
+        "1 s each) [s]",
     ),
     "arbiter.dwell_s": (2.0, float, (0.0, 600.0), "conditions must hold this long [s]"),
     "arbiter.status_rate_hz": (20.0, float, (0.1, 200.0), "drop status rate [Hz]"),
@@ -343,6 +395,9 @@ class EstimatorParams:
     angle_range: float
     force_sigma: float
     accel_sigma: float
+    payload_accel_sigma: float
+    tilt_sigma_rel: float
+    rate_sigma_rel: float
     actuator_accel_sigma: float
     sigma0_angle: float
     sigma0_rate: float
@@ -353,6 +408,9 @@ class EstimatorParams:
     nis_window: int
     nis_star_threshold: float
     nis_encoder_threshold: float
+    nis_gyro_window: int
+    nis_gyro_sample_threshold: float
+    nis_gyro_max_fraction: float
     nis_bias_reset_sigma: float
     gyro_bias_max: float
     encoder_stuck_samples: int
@@ -371,6 +429,7 @@ class ArbiterParams:
     tilt_rate_max_deg_s: float
     k_sigma: float
     tilt_rate_allowance_deg_s: float
+    consistency_holdoff_s: float
     dwell_s: float
     status_rate_hz: float
     armed: bool

@@ -60,6 +60,8 @@ __all__ = [
     "rerun",
     "run_campaign",
     "run_specs",
+    "scale_model_error",
+    "weather_overrides",
 ]
 
 DEFAULT_DISPERSIONS = Path(__file__).resolve().parent / "config" / "dispersions.yaml"
@@ -274,6 +276,55 @@ def load_dispersions(
     return out
 
 
+def scale_model_error(dispersions: Sequence[Dispersion], scale: float) -> list[Dispersion]:
+    """The dispersions with the spread of every ``truth`` entry (the model error: the true
+    plant's values, unknown to the flight software) scaled by ``scale`` about its nominal:
+    bounds ``nominal + scale * (bound - nominal)``, normal sigma and mean offset likewise,
+    choice values likewise. The draw streams are unchanged, so run k of a campaign at scale 2
+    flies each true parameter twice as far off its nominal as run k at scale 1."""
+    if not (math.isfinite(scale) and scale >= 0):
+        raise ValueError(f"model error scale {scale!r}: must be a finite number >= 0")
+    out = []
+    for d in dispersions:
+        if d.section != "truth" or scale == 1.0:
+            out.append(d)
+            continue
+        n = d.nominal
+
+        def sc(v: float, n: float = n) -> float:
+            return n + scale * (v - n)
+
+        lo, hi = sorted((sc(d.lo), sc(d.hi)))
+        out.append(
+            dataclasses.replace(
+                d,
+                lo=lo,
+                hi=hi,
+                mean=sc(d.mean) if math.isfinite(d.mean) else d.mean,
+                sigma=d.sigma * scale if math.isfinite(d.sigma) else d.sigma,
+                values=tuple(sc(v) for v in d.values),
+            )
+        )
+    return out
+
+
+#: the plant parameters ``--weather-scale`` multiplies (the weather's levels)
+WEATHER_SCALES = ("wind_scale", "vwind_scale", "gw_scale")
+
+
+def weather_overrides(base, scale: float) -> dict[str, float]:
+    """``plant`` overrides that scale the base scenario's weather (horizontal wind, vertical
+    wind, gravity wave) by ``scale``; rotation period and phases unchanged. Empty at 1."""
+    if not (math.isfinite(scale) and scale >= 0):
+        raise ValueError(f"weather scale {scale!r}: must be a finite number >= 0")
+    if scale == 1.0:
+        return {}
+    from balloon_plant.params import PlantParams
+
+    full = {**dataclasses.asdict(PlantParams()), **dict(base.plant)}
+    return {k: float(full[k]) * scale for k in WEATHER_SCALES}
+
+
 def _stream(seed: int, index: int, key: str) -> np.random.Generator:
     return np.random.default_rng([int(seed), int(index), zlib.crc32(key.encode())])
 
@@ -334,13 +385,19 @@ def make_specs(
     damper: bool | None = None,
     start: int = 0,
     stop_on_release: bool = True,
+    weather_scale: float = 1.0,
 ) -> list[dict[str, Any]]:
     """Run specs 0..runs-1 of a campaign (see the module docstring); ``stop_on_release``: each
-    run ends at its release (``runner.run(stop_on_release=...)``; docs/campaigns.md)."""
+    run ends at its release (``runner.run(stop_on_release=...)``; docs/campaigns.md);
+    ``weather_scale``: the base scenario's weather levels times this (:func:`weather_overrides`,
+    in each spec's ``plant``)."""
     base = _base_scenario(scenario, damper)
+    weather = weather_overrides(base, weather_scale)
     specs = []
     for k in range(start, start + runs):
         d = draw(dispersions, seed, k)
+        sec = _apply(base, d)
+        sec["plant"] = {**weather, **sec["plant"]}
         specs.append(
             {
                 "k": k,
@@ -351,7 +408,7 @@ def make_specs(
                 "damper": base.damper,
                 "stop_on_release": bool(stop_on_release),
                 "draws": d,
-                **_apply(base, d),
+                **sec,
             }
         )
     return specs
@@ -563,15 +620,19 @@ def run_campaign(
     damper: bool | None = None,
     progress: bool = False,
     stop_on_release: bool = True,
+    weather_scale: float = 1.0,
+    model_error_scale: float = 1.0,
 ) -> dict[str, Any]:
     """Run a campaign; writes campaign.json, runs.jsonl, report.json, report.html, *.png.
     ``stop_on_release`` (default): every run ends at its release (docs/campaigns.md,
-    "Throughput": what a stopped run does not report); False: every run flies ``duration``."""
+    "Throughput": what a stopped run does not report); False: every run flies ``duration``.
+    ``weather_scale``: the base scenario's weather levels times this; ``model_error_scale``:
+    the spread of the truth dispersions times this (:func:`scale_model_error`)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     base = _base_scenario(scenario, damper)
     disp_path = Path(dispersions) if dispersions else DEFAULT_DISPERSIONS
-    disp = load_dispersions(disp_path, "campaign", base)
+    disp = scale_model_error(load_dispersions(disp_path, "campaign", base), model_error_scale)
     specs = make_specs(
         runs,
         seed=seed,
@@ -581,10 +642,13 @@ def run_campaign(
         dispersions=disp,
         damper=damper,
         stop_on_release=stop_on_release,
+        weather_scale=weather_scale,
     )
     preflight(specs[0])
     config = {
         "kind": "campaign",
+        "weather_scale": weather_scale,
+        "model_error_scale": model_error_scale,
         "stop_on_release": bool(stop_on_release),
         "runs": runs,
         "seed": seed,
@@ -1652,6 +1716,22 @@ def register(subparsers) -> None:
         default=None,
         help="fit the damper (default: the scenario's)",
     )
+    p.add_argument(
+        "--weather-scale",
+        type=float,
+        default=1.0,
+        metavar="F",
+        help="multiply the base scenario's horizontal wind, vertical wind and gravity wave "
+        "levels by F (default 1; rotation period unchanged)",
+    )
+    p.add_argument(
+        "--model-error-scale",
+        type=float,
+        default=1.0,
+        metavar="S",
+        help="scale the spread of the dispersions' truth section (the model error, unknown "
+        "to the flight software) by S about its nominal (default 1; 2 = doubled)",
+    )
     p.add_argument("--seed", type=int, default=0, metavar="S", help="campaign seed")
     p.add_argument("--rerun", type=int, metavar="K", help="reproduce run K of --out")
     p.add_argument(
@@ -1773,6 +1853,8 @@ def _cli_campaign(args) -> int:
             damper=args.damper,
             progress=not args.quiet,
             stop_on_release=not args.full_runs,
+            weather_scale=args.weather_scale,
+            model_error_scale=args.model_error_scale,
         )
     except ValueError as exc:
         print(f"campaign: {exc}", file=sys.stderr)

@@ -729,6 +729,7 @@ def _metrics(
     err = (r["tilt_est"][:k] - r["tilt_true"][:k])[ok]
     ep = (r["theta_P_est"][:k] - r["theta_P"][:k])[ok]
     cost = np.array(tick_cost) * 1e3
+    cal = _sigma_calibration(r, k, fsw.arbiter.k_sigma, perfect)
     ar = gains.report.get("axes", {}) if gains.report else {}
     m: dict[str, Any] = {
         "scenario": scn.name,
@@ -795,6 +796,7 @@ def _metrics(
         "estimator_theta_P_error_rms_deg": float(np.degrees(np.sqrt(np.mean(ep**2))))
         if ep.size
         else None,
+        **cal,
         "arbiter_first_window_s": arbiter.first_window,
         "release_time_s": release.t if release else None,
         "release_reason": release.reason if release else "no release",
@@ -827,6 +829,43 @@ def _metrics(
         },
     }
     return m
+
+
+def _sigma_calibration(r, k: int, k_sigma: float, perfect: bool) -> dict[str, Any]:
+    """The estimator's claimed sigma against its true error on the ticks the arbiter may act on
+    (estimate valid, controller in CONTROL): how many samples, how many with |error| above
+    ``k_sigma`` sigma (tilt, tilt rate), the largest |error| / sigma, the RMS error and the
+    median sigma. ``None`` values with perfect measurement (sigma 0 by construction)."""
+    from balloon_controller.controller import MODE_CONTROL
+
+    use = (r["est_valid"][:k] == 1.0) & (r["mode"][:k] == MODE_CONTROL)
+    out: dict[str, Any] = {"sigma_cal_samples": int(use.sum()) if not perfect else 0}
+    for name, est, true, sig, unit in (
+        ("tilt", "tilt_est", "tilt_true", "tilt_sigma", "deg"),
+        ("rate", "rate_est", "rate_true", "rate_sigma", "deg_s"),
+    ):
+        e = np.abs(r[est][:k][use] - r[true][:k][use])
+        sg = r[sig][:k][use]
+        if perfect or not e.size:
+            out.update(
+                {
+                    f"sigma_cal_{name}_over_k": 0 if not perfect else None,
+                    f"sigma_cal_{name}_ratio_max": None,
+                    f"sigma_cal_{name}_err_rms_{unit}": None,
+                    f"sigma_cal_{name}_sigma_median_{unit}": None,
+                }
+            )
+            continue
+        ratio = e / np.maximum(sg, 1e-300)
+        out.update(
+            {
+                f"sigma_cal_{name}_over_k": int(np.count_nonzero(ratio > k_sigma)),
+                f"sigma_cal_{name}_ratio_max": float(ratio.max()),
+                f"sigma_cal_{name}_err_rms_{unit}": float(np.degrees(np.sqrt(np.mean(e**2)))),
+                f"sigma_cal_{name}_sigma_median_{unit}": float(np.degrees(np.median(sg))),
+            }
+        )
+    return out
 
 
 def register(subparsers) -> None:
