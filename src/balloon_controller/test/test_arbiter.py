@@ -64,7 +64,10 @@ def test_margin_for_uncertainty_blocks_release():
 
 
 def test_never_on_stale_safe_or_nan_and_dwell_restarts():
-    arb = Arbiter(AP)
+    import dataclasses
+
+    # the dwell alone (the consistency hold-off after a bad tick: the next test)
+    arb = Arbiter(dataclasses.replace(AP, consistency_holdoff_s=0.0))
     t = 0.0
     bad_inputs = [
         (lambda t: _est(t, valid=False, reason="star tracker stale"), MODE_CONTROL, "stale"),
@@ -86,6 +89,45 @@ def test_never_on_stale_safe_or_nan_and_dwell_restarts():
             assert not st.inputs_ok
             t += DT
     assert arb.released is None
+
+
+def test_consistency_holdoff_after_an_inhibited_tick():
+    """One bad tick (an innovation alarm: estimate invalid) after good data: no release for
+    consistency_holdoff_s after it even though the window holds, with the dwell running
+    alongside; the start-up before the first valid estimate starts no hold-off."""
+    arb = Arbiter(AP)
+    t = 0.0
+    for _ in range(3):  # start-up: no estimate yet
+        st, rel = arb.update(t, None, MODE_CONTROL)
+        t += DT
+    t_first = t
+    for _ in range(int(AP.dwell_s / DT) - 5):
+        st, rel = arb.update(t, _est(t), MODE_CONTROL)
+        assert rel is None
+        t += DT
+    t_bad = t
+    st, rel = arb.update(t, _est(t, valid=False, reason="encoder innovation"), MODE_CONTROL)
+    assert st.state == STATE_INHIBITED and rel is None
+    t += DT
+    released = None
+    while t < t_bad + AP.consistency_holdoff_s + 1.0:
+        st, rel = arb.update(t, _est(t), MODE_CONTROL)
+        if rel is not None:
+            released = rel
+            break
+        assert st.state == STATE_IN_WINDOW and "hold-off" in st.reason
+        t += DT
+    assert released is not None
+    assert released.t == pytest.approx(t_bad + AP.consistency_holdoff_s)
+    assert released.t > t_bad + DT + AP.dwell_s  # later than the dwell alone would allow
+    # without the bad tick the dwell alone sets the release
+    arb = Arbiter(AP)
+    for k in range(int(10 / DT)):
+        st, rel = arb.update(t_first + k * DT, _est(t_first + k * DT), MODE_CONTROL)
+        if rel:
+            assert rel.t == pytest.approx(t_first + round(AP.dwell_s / DT) * DT)
+            break
+    assert rel is not None
 
 
 def test_status_rate_is_steady():

@@ -14,7 +14,11 @@ from balloon_controller.params import load_config
 # The simulated truth of these tests is the filter's own LINEAR model, in which the gyro measures
 # the rates of the filter's angles; the flight setting converts body rates to those rates
 # (gyro_euler_kinematics, tested below against the nonlinear plant), which this truth has not.
-P = dataclasses.replace(load_config().estimator, gyro_euler_kinematics=False)
+# Nor has it model error: the payload-rate process noise that covers it (payload_accel_sigma)
+# would make the filter follow the gyro and hide the mismatch these checks must see.
+P = dataclasses.replace(
+    load_config().estimator, gyro_euler_kinematics=False, payload_accel_sigma=0.0
+)
 AXES = ("pitch", "roll")
 ACT = {"pitch": 0, "roll": 1}
 GYR = {"pitch": 1, "roll": 0}

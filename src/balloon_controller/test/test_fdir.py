@@ -51,7 +51,7 @@ CASES = {
         [(4.0, 34.0)],
     ),
     "d2_gyro_bias_jump": ("gyro-bias-jump", {}, 30.0, [(4.0, 24.0)]),
-    "d3_encoder_stuck": ("encoder-stuck", {}, 30.0, [(4.0, 24.0)]),
+    "d3_encoder_stuck": ("encoder-stuck", {}, 40.0, [(4.0, 24.0)]),
     "nominal": ("nominal", {}, 90.0, []),
     "swing": ("model-error-swing", {}, 30.0, []),
     "swing_plain_nis": ("model-error-swing", {}, 5.0, []),
@@ -64,7 +64,12 @@ CASES = {
     ),
 }
 SEEDS = {"swing": SWING_SEED, "swing_plain_nis": SWING_SEED, "swing_glitch": SWING_SEED}
-FSW = {"swing_plain_nis": {"estimator.nis_encoder_model_rel": 0.0}}
+FSW = {
+    "swing_plain_nis": {
+        "estimator.nis_encoder_model_rel": 0.0,
+        "estimator.payload_accel_sigma": 0.0,
+    }
+}
 
 
 @dataclasses.dataclass
@@ -216,17 +221,27 @@ def test_d1_arbiter_node_carries_the_star_age():
 
 # ----------------------------------------------------------------------------- D2
 def test_d2_gyro_bias_jump_detected_and_held_invalid():
-    """+3e-3 rad/s on the pitch gyro on [4, 24) s: the star innovation monitor fires on the
-    first frame after the jump (exposure 4.25 s, SAFE at 4.35 s naming the star tracker and the
-    gyro), the bias reset re-estimates the bias within ~1 s, and the out-of-family check
+    """+3e-3 rad/s on the pitch gyro on [4, 24) s: the payload rate follows the gyro, so the
+    payload angle drifts against the tether and the encoder innovation monitor fires first
+    (4.05 s, SAFE); the star innovation monitor fires on the first frame after the jump
+    (exposure 4.25 s, naming the gyro), the bias reset re-estimates the bias within ~1 s, and
+    the out-of-family check
     (|b| > gyro_bias_max) keeps the estimate invalid, naming the gyro, until the bias is back.
     No release inside the fault; the release after it meets the requirement."""
     r = _run("d2_gyro_bias_jump")
     t, valid = r.d["t"], r.d["est_valid"]
     t_safe, why = _safe(r)[0]
     assert 4.0 < t_safe <= 4.5
-    assert "star tracker innovation inconsistent on pitch" in why and "gyro" in why
-    assert np.all(valid[(t >= t_safe) & (t < 24.0)] == 0)
+    assert "innovation inconsistent on pitch" in why
+    star = [tt for tt, what, w in r.fault_log if what == "set" and "star tracker innovation" in w]
+    assert star and 4.25 - 1e-9 <= star[0] <= 4.35 + 1e-9
+    assert any("gyro bias jump" in w for _tt, _what, w in r.fault_log)
+    # invalid from the detection on, but for the ticks between the encoder window's clearing
+    # and the delivery of that star frame (its latency: before 4.35 s); the controller stays in
+    # SAFE through them, so the arbiter is inhibited (below)
+    gap = (t >= t_safe) & (t < 24.0) & (valid == 1)
+    assert np.all((t[gap] >= star[0] - 1e-9) & (t[gap] < 4.35 + 1e-9))
+    assert np.all(r.d["mode"][(t >= t_safe) & (t < 24.0)] != MODE_CONTROL)
     reasons = [rr for tt, _v, rr, _s, _w in r.ticks if 6.0 <= tt < 24.0]
     assert all("pitch gyro bias estimate" in rr and "out of family" in rr for rr in reasons)
     assert np.all(r.d["arb_state"][(t >= t_safe) & (t < 24.0)] == STATE_INHIBITED)
@@ -311,17 +326,21 @@ def test_model_error_swing_no_false_alarm():
 
 
 def test_model_error_swing_plain_nis_false_alarm():
-    """The same flight with the model-error term switched off (nis_encoder_model_rel 0, the old
-    test): the encoder monitor fires during the initial swing although no sensor is faulty."""
+    """The same flight with the model-error term switched off (nis_encoder_model_rel 0, the plain
+    test) on a filter that follows its model for the payload rate (payload_accel_sigma 0): the
+    innovation monitors fire during the initial swing although no sensor is faulty (the gyro
+    one first: that filter's rate is off the gyro in most samples)."""
     r = _run("swing_plain_nis")
     safe = _safe(r)
-    assert safe and safe[0][0] < 2.0 and "encoder innovation inconsistent" in safe[0][1]
+    assert safe and safe[0][0] < 2.0 and "innovation inconsistent" in safe[0][1]
 
 
 def test_transient_alarm_recovers_while_still_swinging():
     """Recovery path: a 0.2 s encoder glitch (2e-3 rad on pitch) during the model-error swing
-    is detected at once (SAFE naming the encoder innovation); the readings are consistent again
-    0.25 s after it ends; CONTROL resumes safe_exit_healthy_s (2 s) after the last invalid tick,
+    is detected at once (SAFE naming the encoder innovation); the glitch also pulls the payload
+    angle estimate (its rate follows the gyro, not the model), so the star monitor fires too and
+    clears 1.3 s after the glitch ends; CONTROL resumes safe_exit_healthy_s (2 s) after the last
+    invalid tick,
     while the payload still swings by more than the drop limit (re-entry does not wait for the
     swing to decay); the arbiter is INHIBITED from the detection to the resume and needs its
     full dwell after it."""
@@ -334,7 +353,7 @@ def test_transient_alarm_recovers_while_still_swinging():
     t_res = resumed[1]
     last_bad = float(t[(d["est_valid"] == 0) & (t > 1.0)].max())
     assert t_res - (last_bad + 0.05) == pytest.approx(CFG.controller.safe_exit_healthy_s)
-    assert t_res < 10.2 + 3.0
+    assert t_res < 10.2 + 1.5 + CFG.controller.safe_exit_healthy_s + 0.05
     i_res = int(np.argmin(np.abs(t - t_res)))
     assert np.degrees(d["tilt_true"][i_res]) > CFG.arbiter.tilt_max_deg
     assert np.all(d["arb_state"][(t >= t_safe) & (t < t_res)] == STATE_INHIBITED)

@@ -37,7 +37,8 @@ from balloon_tools.runner import load_scenario, run
 FAULTS = Path(__file__).resolve().parents[1] / "balloon_tools" / "scenarios" / "faults"
 SEED = 1
 MODE_CONTROL, MODE_SAFE = 1, 2
-ARB_INHIBITED = 3
+ARB_WAITING, ARB_INHIBITED = 0, 3
+K_SIGMA = 3.0  # arbiter.k_sigma default [-]
 DT = 0.05
 TILT_MAX = math.radians(0.5)
 RATE_MAX = math.radians(0.1)
@@ -324,7 +325,11 @@ def test_encoder_stuck_response():
 # expected: ("detected", SAFE time, words of the SAFE reason) or ("tolerated", None, ())).
 # "detected": the hard assertion (no release inside the window) applies; "tolerated": the data
 # is good (re-ordered samples fused at their stamps) or indistinguishable from good data; no SAFE,
-# the estimate stays valid and accurate, the release at 5.0 s is on true conditions in spec.
+# the estimate stays valid and accurate, the release at 5.0 s is on true conditions in spec;
+# "held": as tolerated, but the newest gyro sample fused is older than the tick, so the estimate
+# is predicted ahead of it and its rate sigma (the payload rate follows the gyro, not the model)
+# keeps the rate margin negative on (some of) its ticks: no dwell completes inside the window,
+# the release comes after it.
 TIMING_WINDOW = (4.0, 8.0)
 TIMING = {
     "star_delay_0.3": ("star_tracker.faults", "kind=delay value=0.3", ("inhibited", None, ())),
@@ -368,14 +373,14 @@ TIMING = {
     "imu_stamp_-0.05": (
         "imu.faults",
         "kind=stamp_offset channel=imu value=-0.05",
-        ("tolerated", None, ()),
+        ("held", None, ()),
     ),
     "imu_stamp_+0.2": (
         "imu.faults",
         "kind=stamp_offset channel=imu value=0.2",
         ("detected", 4.1, ("imu stale", "imu stamped")),
     ),
-    "imu_out_of_order": ("imu.faults", "kind=out_of_order channel=imu", ("tolerated", None, ())),
+    "imu_out_of_order": ("imu.faults", "kind=out_of_order channel=imu", ("held", None, ())),
 }
 
 
@@ -402,10 +407,13 @@ def test_timing_fault_behaviour(case):
     t0, t1 = TIMING_WINDOW
     safe = _transitions(m, MODE_SAFE)
     err = np.degrees(np.abs(d["tilt_est"] - d["tilt_true"]))
-    rerr = np.degrees(np.abs(d["rate_est"] - d["rate_true"]))
+    rerr = np.abs(d["rate_est"] - d["rate_true"])
     # whatever the fault: the estimate never strays (the filter fuses nothing at a wrong time
-    # that could matter here) and a release is on true conditions within the requirement
-    assert err[t > 1].max() < 0.01 and rerr[t > 1].max() < 0.01
+    # that could matter here): the tilt within 0.01 deg, the rate within the k-sigma the
+    # arbiter's margin takes for it (a gyro sample fused late moves the rate by its
+    # acceleration over the delay, and the claimed sigma says so), and a release is on true
+    # conditions within the requirement
+    assert err[t > 1].max() < 0.01 and np.all(rerr[t > 1] < K_SIGMA * d["rate_sigma"][t > 1])
     if m["release_time_s"] is not None:
         assert m["release_true_meets_requirement"]
     if kind in ("detected", "detected_then_tolerated"):
@@ -426,6 +434,13 @@ def test_timing_fault_behaviour(case):
         # during the fault, the controller stays in CONTROL, the estimate valid
         assert not safe and np.all(d["est_valid"][t > 1] == 1)
         assert np.any(d["arb_state"][(t >= t0) & (t < t1)] == ARB_INHIBITED)
+        assert_no_release_on_bad_data(m, d, [TIMING_WINDOW])
+    elif kind == "held":
+        assert not safe and np.all(d["est_valid"][t > 1] == 1)
+        win = (t >= t0) & (t < t1)
+        held = win & (d["arb_state"] == ARB_WAITING)
+        assert held.any() and np.all(d["rate_margin"][held] <= 0)
+        assert m["release_time_s"] is not None and m["release_time_s"] > t1
         assert_no_release_on_bad_data(m, d, [TIMING_WINDOW])
     else:  # tolerated: good (re-ordered) data or within the stale timeouts
         assert not safe and np.all(d["est_valid"][t > 1] == 1)

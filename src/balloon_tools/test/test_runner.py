@@ -294,16 +294,17 @@ def test_safe_mode_entries_are_counted_in_the_metrics(tmp_path):
     assert calm["safe_entries"] == 0 and calm["first_safe_s"] is None
 
 
-def test_default_law_is_lean_fast_with_the_rate_allowance():
-    """The packaged default law (since 2026-12-13, docs/control.md §2): the lean fast weights
-    (no tether weight, Q x10), a 0.02 deg/s rate allowance; nominal releases at 91.7 s with the
-    true state inside the requirement and the rate held by the allowance. (``nominal-paper-law``,
-    the paper's literal law and its 187.75 s release:
-    test_stop_on_release_is_the_full_run_cut_at_the_release.)"""
+def test_default_law_is_lean_fast_without_a_rate_allowance():
+    """The packaged default law (docs/control.md §2): the lean fast weights (no tether weight,
+    Q x10) and no rate allowance (the estimator's sigma is calibrated: docs/faults.md, "Sigma
+    calibration"); nominal releases at 91.7 s with the true state inside the requirement and
+    within the estimate's 3-sigma. (``nominal-paper-law``, the paper's literal law and its
+    187.75 s release: test_stop_on_release_is_the_full_run_cut_at_the_release.)"""
     m = run("nominal", duration=120.0, seed=1, stop_on_release=True)
     w = m["weights"]
     assert w["q_angle"]["tether"] == 0.0 and w["q_rate"]["tether"] == 0.0 and w["q_scale"] == 10.0
-    assert "0.02 deg/s rate allowance" in m["release_reason"]
+    assert "allowance" not in m["release_reason"]
     assert m["release_time_s"] == pytest.approx(91.7, abs=1e-9)
     assert m["release_true_meets_requirement"]
-    assert m["release_true_tilt_rate_deg_s"] < 0.1 - 0.02  # the allowance, seen in the truth
+    assert m["sigma_cal_samples"] > 0
+    assert m["sigma_cal_tilt_over_k"] == 0 and m["sigma_cal_rate_over_k"] == 0
