@@ -564,7 +564,7 @@ def test_timing_fault_through_sil_equals_in_process(tmp_path, key, spec):
 def test_imu_dropout_through_sil_matches_in_process(tmp_path):
     """The same fault scenario file through sil.sh (every node a process, lock-step): SAFE,
     INHIBITED, recovery and release at exactly the ticks of the in-process run (4.10 s SAFE
-    'imu stale', 8.00 s CONTROL, release 10.90 s with the default law), and no release while the
+    'imu stale', 8.00 s CONTROL, release 12.95 s with the default law), and no release while the
     IMU is out."""
     import numpy as np
 

@@ -78,3 +78,27 @@ def test_unreachable_package_index_is_refused_in_one_sentence(tmp_path):
     assert out.returncode == 1
     assert "cannot be reached" in out.stderr and "PIP_INDEX_URL" in out.stderr, out.stderr
     assert not Path(tmp_path / ".venv" / ".setup-stamp").exists()
+
+
+def test_safety_campaign_tables_of_the_docs_match_their_json():
+    """docs/faults.md's safety-campaign and sigma-calibration tables are what
+    scripts/safety_tables.py makes of docs/results/safety-campaign.json (no hand-edited
+    figure), and every configuration of that JSON is a real campaign: runs counted, the
+    commands that reproduce it recorded."""
+    import json
+    import sys
+
+    r = subprocess.run(
+        [sys.executable, str(ROOT / "scripts" / "safety_tables.py"), "--check"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert r.returncode == 0, r.stdout + r.stderr
+    doc = json.loads((ROOT / "docs" / "results" / "safety-campaign.json").read_text())
+    assert doc["runs"] == sum(c["runs"] for c in doc["configs"])
+    assert doc["bad_release"] == sum(c["bad_release"] for c in doc["configs"])
+    for c in doc["configs"]:
+        assert c["commands"] and all("balloon campaign" in cmd for cmd in c["commands"])
+        n = c["success"] + c["bad_release"] + c["late"] + c["no_release"] + c["error"]
+        assert n == c["runs"]
