@@ -136,9 +136,16 @@ def main() -> int:
     ap.add_argument("--only", help="fly only the configurations whose name contains this")
     ap.add_argument("--extra-seed", type=int, help="a second campaign per configuration")
     ap.add_argument("--extra-runs", type=int, default=0, help="its runs per configuration")
+    ap.add_argument(
+        "--summarize-only",
+        action="store_true",
+        help="fly nothing: summarize what is there (a campaign still flying by the runs it has "
+        "finished, runs.partial.jsonl; marked partial)",
+    )
     args = ap.parse_args()
     out = Path(args.out)
     rows = []
+    partial: list[str] = []
     t0 = time.time()
     for c in configs():
         if args.only and args.only not in c["name"]:
@@ -150,6 +157,13 @@ def main() -> int:
         for name, runs, seed in batches:
             cmd = command({**c, "name": name}, out, runs, args.duration, seed, args.workers)
             runs_file = out / name / "runs.jsonl"
+            if args.summarize_only and not runs_file.exists():
+                part = out / name / "runs.partial.jsonl"
+                if part.exists() and part.stat().st_size:
+                    files.append(part)
+                    commands.append(" ".join(shlex.quote(a) for a in cmd if a != "--quiet"))
+                    partial.append(name)
+                continue
             if not runs_file.exists():
                 print(" ".join(shlex.quote(a) for a in cmd), flush=True)
                 rc = subprocess.call(cmd)
@@ -168,6 +182,8 @@ def main() -> int:
             )
             files.append(runs_file)
             commands.append(" ".join(shlex.quote(a) for a in cmd if a != "--quiet"))
+        if not files:
+            continue
         row = summarize(c, files)
         row["commands"] = commands
         rows.append(row)
@@ -206,6 +222,7 @@ def main() -> int:
             )
         ),
         "configs": rows,
+        "partial": partial,
     }
     if args.json:
         Path(args.json).write_text(json.dumps(doc, indent=1) + "\n")

@@ -41,9 +41,11 @@ def safety_table(doc: dict) -> str:
         "runs with SAFE (entries) |\n|---|---|---|---|---|---|---|---|---|---|\n"
     )
     rows = []
+    partial = set(doc.get("partial", ()))
     for r in doc["configs"]:
+        part = " (still flying)" if r["name"] in partial else ""
         rows.append(
-            f"| {_config(r)} | {r['runs']} | {r['success']} | **{r['bad_release']}** | "
+            f"| {_config(r)} | {r['runs']}{part} | {r['success']} | **{r['bad_release']}** | "
             f"{_pct(r['success'], r['runs'])} | {_f(r['release_time_median_s'], '.1f', 'none')} | "
             f"{_f(r['release_true_rate_max_deg_s'], '.4f')} | "
             f"{r['runs_with_safe']} ({r['safe_entries']}) |"

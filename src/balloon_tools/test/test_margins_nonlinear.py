@@ -2,8 +2,9 @@
 
 The in-process runner flies the nominal scenario with a true actuator gain K_delta different from
 the one the flight software designed for (scenario ``truth:``), with the real sensors, estimator,
-shaping and rate limits. The innovation alarms are disabled (threshold 1e6) so that the
-loop itself is observed, not the fault detection that a gain error also trips (docs/faults.md).
+shaping and rate limits. The innovation alarms are disabled (star and encoder thresholds 1e6,
+the gyro monitor's fraction 1) so that the loop itself is observed, not the fault detection
+that a gain error also trips (docs/faults.md).
 Predicted (balloon margins --weights lqr_weights.yaml, damper on): stable for
 0.452 < k < 20.5; below, the 0.16 Hz tether mode grows (doubling ~48 s at k = 0.2); above, a
 10 Hz (Nyquist) oscillation that the 0.1 m/s rate limit bounds. The law flown is the paper's
@@ -28,6 +29,7 @@ NOMINAL = {
         "controller.weights_file": "lqr_weights.yaml",
         "estimator.nis_encoder_threshold": 1.0e6,
         "estimator.nis_star_threshold": 1.0e6,
+        "estimator.nis_gyro_max_fraction": 1.0,
     },
 }
 
