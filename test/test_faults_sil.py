@@ -536,12 +536,14 @@ def test_timing_fault_through_sil_equals_in_process(tmp_path, key, spec):
     scn.write_text(yaml.safe_dump(doc, sort_keys=False))
     run = tmp_path / "run"
     log = tmp_path / "sil.log"
-    p = start_sil(run, "--scenario", str(scn), "--duration", "14", "--no-analysis", log=log)
+    # 16 s: the releases after these faults come with the 5 s consistency hold-off (13.05 and
+    # 14.95 s in process, docs/faults.md "Timing faults")
+    p = start_sil(run, "--scenario", str(scn), "--duration", "16", "--no-analysis", log=log)
     rc = finish(p, 300)
     assert rc == 0, log.read_text()[-3000:]
     assert_no_orphans(run)
     out = tmp_path / "inproc"
-    m = run_inprocess(str(scn), duration=14.0, seed=1, out=out)
+    m = run_inprocess(str(scn), duration=16.0, seed=1, out=out)
     ts = np.load(out / "timeseries.npz")
     data = read_bag(run / "bag")
     u_sil = np.asarray(data["/actuator/command"]["u"], float)
