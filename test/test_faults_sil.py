@@ -576,7 +576,8 @@ def test_imu_dropout_through_sil_matches_in_process(tmp_path):
     scn = ROOT / "src/balloon_tools/balloon_tools/scenarios/faults/imu-dropout.yaml"
     run = tmp_path / "run"
     log = tmp_path / "sil.log"
-    p = start_sil(run, "--scenario", str(scn), "--duration", "12", "--no-analysis", log=log)
+    # 14 s: the release comes 5 s after the last inhibited tick (12.95 s)
+    p = start_sil(run, "--scenario", str(scn), "--duration", "14", "--no-analysis", log=log)
     rc = finish(p, 240)
     text = log.read_text()
     plog = run / "logs" / "plant.log"
@@ -586,7 +587,7 @@ def test_imu_dropout_through_sil_matches_in_process(tmp_path):
         "t = 0.000 s: the lock-step start-up race D7 of docs/faults.md)"
     )
     assert_no_orphans(run)
-    m = run_inprocess(str(scn), duration=12.0, seed=1)
+    m = run_inprocess(str(scn), duration=14.0, seed=1)
     data = read_bag(run / "bag")
     st = data["/controller/status"]
     t = np.round(np.asarray(st["header.stamp"], float) / 0.05) * 0.05
