@@ -540,12 +540,14 @@ def test_timing_fault_through_sil_equals_in_process(tmp_path, key, spec):
     scn.write_text(yaml.safe_dump(doc, sort_keys=False))
     run = tmp_path / "run"
     log = tmp_path / "sil.log"
-    p = start_sil(run, "--scenario", str(scn), "--duration", "14", "--no-analysis", log=log)
+    # 16 s: the releases after these faults come with the 5 s consistency hold-off (13.05 and
+    # 14.95 s in process, docs/faults.md "Timing faults")
+    p = start_sil(run, "--scenario", str(scn), "--duration", "16", "--no-analysis", log=log)
     rc = finish(p, 300)
     assert rc == 0, log.read_text()[-3000:]
     assert_no_orphans(run)
     out = tmp_path / "inproc"
-    m = run_inprocess(str(scn), duration=14.0, seed=1, out=out)
+    m = run_inprocess(str(scn), duration=16.0, seed=1, out=out)
     ts = np.load(out / "timeseries.npz")
     data = read_bag(run / "bag")
     u_sil = np.asarray(data["/actuator/command"]["u"], float)
@@ -568,7 +570,7 @@ def test_timing_fault_through_sil_equals_in_process(tmp_path, key, spec):
 def test_imu_dropout_through_sil_matches_in_process(tmp_path):
     """The same fault scenario file through sil.sh (every node a process, lock-step): SAFE,
     INHIBITED, recovery and release at exactly the ticks of the in-process run (4.10 s SAFE
-    'imu stale', 8.00 s CONTROL, release 10.90 s with the default law), and no release while the
+    'imu stale', 8.00 s CONTROL, release 12.95 s with the default law), and no release while the
     IMU is out."""
     import numpy as np
 
@@ -578,7 +580,8 @@ def test_imu_dropout_through_sil_matches_in_process(tmp_path):
     scn = ROOT / "src/balloon_tools/balloon_tools/scenarios/faults/imu-dropout.yaml"
     run = tmp_path / "run"
     log = tmp_path / "sil.log"
-    p = start_sil(run, "--scenario", str(scn), "--duration", "12", "--no-analysis", log=log)
+    # 14 s: the release comes 5 s after the last inhibited tick (12.95 s)
+    p = start_sil(run, "--scenario", str(scn), "--duration", "14", "--no-analysis", log=log)
     rc = finish(p, 240)
     text = log.read_text()
     plog = run / "logs" / "plant.log"
@@ -588,7 +591,7 @@ def test_imu_dropout_through_sil_matches_in_process(tmp_path):
         "t = 0.000 s: the lock-step start-up race D7 of docs/faults.md)"
     )
     assert_no_orphans(run)
-    m = run_inprocess(str(scn), duration=12.0, seed=1)
+    m = run_inprocess(str(scn), duration=14.0, seed=1)
     data = read_bag(run / "bag")
     st = data["/controller/status"]
     t = np.round(np.asarray(st["header.stamp"], float) / 0.05) * 0.05
