@@ -277,9 +277,12 @@ def test_sigint_mid_run_stops_everything_and_leaves_a_readable_bag(tmp_path, lay
             log = out / "logs" / "plant.log"
             if log.is_file() and "READY: lock-step run" in log.read_text():
                 break
+            if proc.poll() is not None:  # say why, at once, instead of waiting out the deadline
+                pytest.fail(f"sil.sh exited {proc.returncode} before flying:\n{proc.stdout.read()}")
             time.sleep(0.2)
         else:
-            pytest.fail("the SIL run never started flying")
+            logs = sorted(p.name for p in (out / "logs").glob("*")) if out.exists() else None
+            pytest.fail(f"the SIL run never started flying in 240 s (logs: {logs})")
         time.sleep(3.0)  # mid-flight
         children = _children_of(proc.pid)
         assert children, "sil.sh has node processes"
