@@ -766,11 +766,14 @@ def _metrics(
     arbiter,
     linear,
 ) -> dict[str, Any]:
+    from balloon_common.requirement import TILT_MAX_DEG, TILT_RATE_MAX_DEG_S
     from balloon_controller.controller import MODE_SAFE
 
     t = r["t"][:k]
-    tilt_lim = math.radians(fsw.arbiter.tilt_max_deg)
-    rate_lim = math.radians(fsw.arbiter.tilt_rate_max_deg_s)
+    # the TRUTH is judged against the requirement itself, never against the arbiter's
+    # settings: an arbiter configured looser must show up as releases out of requirement
+    tilt_lim = math.radians(TILT_MAX_DEG)
+    rate_lim = math.radians(TILT_RATE_MAX_DEG_S)
     held = (r["tilt_true"][:k] < tilt_lim) & (r["rate_true"][:k] < rate_lim)
     first = float(t[np.argmax(held)]) if held.any() else None
     frac = float(held[np.argmax(held) :].mean()) if held.any() else 0.0

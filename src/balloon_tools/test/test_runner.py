@@ -308,3 +308,20 @@ def test_default_law_is_lean_fast_without_a_rate_allowance():
     assert m["release_true_meets_requirement"]
     assert m["sigma_cal_samples"] > 0
     assert m["sigma_cal_tilt_over_k"] == 0 and m["sigma_cal_rate_over_k"] == 0
+
+
+def test_the_truth_is_judged_against_the_requirement_not_the_arbiters_settings():
+    """An arbiter configured looser than the requirement (2 deg, 1 deg/s, no margin) may
+    release early, but the run must still judge that release's TRUE state against 0.5 deg /
+    0.1 deg/s: a campaign would otherwise count a release out of requirement as a success."""
+    loose = {
+        "arbiter.tilt_max_deg": 2.0,
+        "arbiter.tilt_rate_max_deg_s": 1.0,
+        "arbiter.k_sigma": 0.0,
+        "arbiter.dwell_s": 0.05,
+    }
+    m = run("nominal", duration=20.0, seed=1, fsw_overrides=loose)
+    assert m["release_time_s"] is not None, m["release_reason"]
+    tilt, rate = m["release_true_tilt_deg"], m["release_true_tilt_rate_deg_s"]
+    assert m["release_true_meets_requirement"] == (tilt < 0.5 and rate < 0.1), (tilt, rate)
+    assert tilt >= 0.5 or rate >= 0.1, "the loose arbiter must release out of requirement here"
