@@ -112,7 +112,6 @@ class LqrWeights:
 
 #: the packaged default weights (docs/control.md §2, "Weights in accelerating air"): the paper's
 #: weights without the tether weight, Q x10; the paper's literal weights are lqr_weights.yaml
-#: (the default until 2026-12-13)
 DEFAULT_WEIGHTS = "lqr_weights_lean_fast.yaml"
 
 

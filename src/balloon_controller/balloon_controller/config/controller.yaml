@@ -57,7 +57,7 @@
       gyro_bias_max:          5.0e-04    # gyro bias estimate beyond this = gyro out of family, estimate invalid [rad/s]
       encoder_stuck_samples:  16         # encoder stuck: identical reading on both axes for this many samples ...
       encoder_stuck_motion_lsb: 3.0      # ... while the payload angle (gyro + star) moved more than this many encoder quantization steps [-]
-      nis_encoder_model_rel:  0.4        # encoder innovation test: relative uncertainty of the model's predicted relative acceleration covered by the test (0.2: the stated plant tolerances, the value until 2026-12-13; 0.4 removes the false alarms of strong weather; 0 = plain NIS) [-]
+      nis_encoder_model_rel:  0.4        # encoder innovation test: relative uncertainty of the model's predicted relative acceleration covered by the test (0.2: the stated plant tolerances, the paper-law scenario's value; 0.4 removes the false alarms of strong weather; 0 = plain NIS) [-]
       nis_model_hold_s:       1.0        # peak-hold time of the predicted acceleration in that term (>= half the slowest libration period) [s]
       encoder_period_s:       0.05       # nominal encoder sample interval (largest interval used in that term) [s]
       max_future_stamp_s:     0.05       # measurements stamped later than the tick that delivers them by more than this are refused (one control period: real-time delivery jitter) [s]

@@ -1,4 +1,4 @@
-# LQR weights as the paper states them (docs/control.md, "Weights"): the packaged default until 2026-12-13, now the
+# LQR weights as the paper states them (docs/control.md, "Weights"): used by the
 # scenario nominal-paper-law (controller.weights_file: lqr_weights.yaml). ROS 2 parameter-file layout.
 # The paper's garbled "1:10:0:1:1:4:0:1 for theta_T:theta_P:delta_1:I_delta1:theta_T_dot:
 # theta_P_dot:delta_1_dot:I_delta1" is read as two groups of four (angles, then rates), each closed
