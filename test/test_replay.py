@@ -132,7 +132,7 @@ def _unpaced_copy(flight, dst):
 
 @pytest.mark.parametrize("paced", [True, False], ids=["paced", "unpaced"])
 def test_a_stalled_recorder_loses_nothing_when_the_player_paces_itself(flight, tmp_path, paced):
-    """The recorder is stopped (SIGSTOP) 0.2 s into playback. Without flow control the player
+    """The recorder is stopped (SIGSTOP) 0.5 s into playback. Without flow control the player
     plays the whole flight into it (it is resumed once playback is over), the writers' KEEP_LAST
     histories overwrite what the recorder has not taken, and the bag loses most of the flight:
     the replay must say so, per topic, and exit 1. With the player pacing itself on
@@ -156,7 +156,9 @@ def test_a_stalled_recorder_loses_nothing_when_the_player_paces_itself(flight, t
             ["pgrep", "-f", f"recorder_node -o {out / 'bag'}"], capture_output=True, text=True
         ).stdout.split()
         assert recorder, "".join(lines)
-        time.sleep(0.2)
+        # into playback, past the start-up (the first ticks' matching is the start-up race's
+        # business, docs/faults.md D7)
+        time.sleep(0.5)
         os.kill(int(recorder[0]), signal.SIGSTOP)
         if paced:  # the player waits for the recorder: any stall loses nothing
             time.sleep(2.0)
