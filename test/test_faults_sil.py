@@ -74,6 +74,13 @@ def wait_for(predicate, timeout: float, what: str, proc: subprocess.Popen | None
         time.sleep(0.1)
 
 
+def _default_signals() -> None:
+    # as from a terminal: a suite started under nohup or in the background would hand sil.sh
+    # SIGHUP / SIGQUIT ignored, and a shell cannot trap a signal ignored at entry
+    for sig in (signal.SIGHUP, signal.SIGQUIT):
+        signal.signal(sig, signal.SIG_DFL)
+
+
 def start_sil(run: Path, *args: str, log: Path) -> subprocess.Popen:
     fh = open(log, "w")
     p = subprocess.Popen(
@@ -82,6 +89,7 @@ def start_sil(run: Path, *args: str, log: Path) -> subprocess.Popen:
         stderr=subprocess.STDOUT,
         start_new_session=True,
         cwd=ROOT,
+        preexec_fn=_default_signals,
     )
     p._fh = fh  # type: ignore[attr-defined]
     return p
